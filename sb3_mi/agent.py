@@ -1,0 +1,430 @@
+"""MIAgent: Model Imitation (Wu et al.) as a Stable-Baselines3 algorithm."""
+
+import copy
+import sys
+import time
+import warnings
+from collections import deque
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from sb3_contrib.trpo.policies import MlpPolicy
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import obs_as_tensor, safe_mean
+
+from sb3_mi.callback import ModelImitationCallback
+from sb3_mi.data import RealTransitions
+from sb3_mi.dream import DreamDynamics, DreamEnv, DreamVecEnv
+from sb3_mi.dynamics import Critic, GaussianTransition
+from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
+from sb3_mi.dynamics.learned_fns import LearnedEnvFns
+from sb3_mi.env_fns import get_env_fns
+from sb3_mi.trpo import MITRPO
+from sb3_mi.validation import env_id_of, validate_settings, validate_spaces
+
+SelfMIAgent = TypeVar("SelfMIAgent", bound="MIAgent")
+
+
+class MIAgent(BaseAlgorithm):
+    """
+    Model Imitation for model-based RL (Wu, Fan, Ramadge, Su): a Gaussian transition model learned by matching the
+    distribution of its multi-step rollouts to the real ones with a WGAN (hinge loss, gradient penalty; the model is the
+    generator, updated by PPO on the critic's pseudo-reward plus an L2 term), and a TRPO policy trained in that model.
+    ``total_timesteps`` and ``num_timesteps`` count REAL env steps only. Algorithm 1 is in
+    :class:`sb3_mi.callback.ModelImitationCallback`.
+
+    :param policy: The policy model to use (MlpPolicy, ...), as for TRPO
+    :param env: The real environment (a gymnasium id, an env or a VecEnv)
+    :param learning_rate: TRPO: learning rate of the value function
+    :param n_steps: TRPO: dream steps per dream env per TRPO iteration
+    :param batch_size: TRPO: minibatch size of the value function
+    :param gamma: TRPO: discount factor
+    :param gae_lambda: TRPO: GAE lambda
+    :param cg_max_steps: TRPO: conjugate gradient steps
+    :param cg_damping: TRPO: damping of the Hessian vector product
+    :param line_search_shrinking_factor: TRPO: line-search step reduction
+    :param line_search_max_iter: TRPO: line-search iterations
+    :param n_critic_updates: TRPO: value function updates per policy update
+    :param normalize_advantage: TRPO: normalise the advantage
+    :param target_kl: TRPO: KL trust region
+    :param sub_sampling_factor: TRPO: sub-sample the batch of the policy step
+    :param n_real_steps: Real env steps per generation (D_i)
+    :param n_epochs: N: epochs of (model updates, policy updates) per real collection
+    :param n_transition: n_transition: model-imitation updates per epoch
+    :param n_policy: n_policy: TRPO iterations in the dream per epoch
+    :param horizon: Length of the synthetic rollouts of the model update ("horizon for model update")
+    :param n_queue: q: length of the policy queue (and number of generations of real data matched)
+    :param sigma_min: Lower bound of the policy std, in units of the action half-range
+    :param sigma_max: Upper bound of the policy std, in units of the action half-range
+    :param delta: Margin of the hinge loss, Eq. (hinge-wgan-kai)
+    :param lambda_gp: Weight of the critic's gradient penalty
+    :param ent_coef: Entropy regularisation of the TRPO policy
+    :param eta: Weight of the L2 loss in the transition loss, Eq. (tloss)
+    :param model_loss: "wgan" (Model Imitation) or "l2" (ablation: the same model trained by the L2 loss alone)
+    :param n_dream_envs: Dream episodes stepped together (one batched forward per step)
+    :param dream_horizon: Length of the policy's dream episodes
+    :param model_batch_size: Synthetic rollouts per queued policy in one model update
+    :param model_learning_rate: Adam learning rate of the transition model
+    :param critic_learning_rate: Adam learning rate of the WGAN critic
+    :param model_ppo_epochs: Gradient steps of the transition's PPO on one batch of synthetic rollouts
+    :param model_clip_range: Clip range of the transition's PPO ratio
+    :param reward_fn: Batched reward r(s, a, s') -> (batch,); default: the registered function of the env, else learned
+    :param termination_fn: Batched termination (s, a, s') -> (batch,) bool; default: registered, else learned
+    :param transition_kwargs: Keywords of :class:`GaussianTransition` (net_arch, spectral_norm, ...)
+    :param critic_kwargs: Keywords of :class:`Critic` (net_arch, ...)
+    :param state_clip: Dream states are clipped to this multiple of the real states' range beyond it (None: off)
+    :param buffer_size: Maximum number of real transitions kept (first in, first out)
+    :param stats_window_size: Window of the episode statistics in the logs
+    :param tensorboard_log: The log location for tensorboard (if None, no logging)
+    :param policy_kwargs: Additional arguments to be passed to the policy on creation
+    :param verbose: Verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: Seed for the pseudo random generators
+    :param device: Device (cpu, cuda, ...) on which the code should be run
+    :param _init_setup_model: Whether or not to build the networks at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MlpPolicy}
+    policy: ActorCriticPolicy
+
+    def __init__(
+        self,
+        policy: str | type[ActorCriticPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule = 1e-3,
+        n_steps: int = 128,
+        batch_size: int = 128,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.95,
+        cg_max_steps: int = 15,
+        cg_damping: float = 0.1,
+        line_search_shrinking_factor: float = 0.8,
+        line_search_max_iter: int = 10,
+        n_critic_updates: int = 10,
+        normalize_advantage: bool = True,
+        target_kl: float = 0.01,
+        sub_sampling_factor: int = 1,
+        n_real_steps: int = 1000,
+        n_epochs: int = 1,
+        n_transition: int = 100,
+        n_policy: int = 20,
+        horizon: int = 15,
+        n_queue: int = 2,
+        sigma_min: float = 0.1,
+        sigma_max: float = 0.3,
+        delta: float = 1.0,
+        lambda_gp: float = 10.0,
+        ent_coef: float = 1e-5,
+        eta: float = 10.0,
+        model_loss: str = "wgan",
+        n_dream_envs: int = 16,
+        dream_horizon: int = 200,
+        model_batch_size: int = 64,
+        model_learning_rate: float = 3e-4,
+        critic_learning_rate: float = 1e-4,
+        model_ppo_epochs: int = 3,
+        model_clip_range: float = 0.2,
+        reward_fn: Any = None,
+        termination_fn: Any = None,
+        transition_kwargs: dict[str, Any] | None = None,
+        critic_kwargs: dict[str, Any] | None = None,
+        state_clip: float | None = 1.0,
+        buffer_size: int = 1_000_000,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        self.env_id = env if isinstance(env, str) else None
+        super().__init__(
+            policy,
+            env,
+            learning_rate=learning_rate,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+        )
+        self.trpo_kwargs = dict(
+            n_steps=n_steps,
+            batch_size=batch_size,
+            gamma=gamma,
+            gae_lambda=gae_lambda,
+            cg_max_steps=cg_max_steps,
+            cg_damping=cg_damping,
+            line_search_shrinking_factor=line_search_shrinking_factor,
+            line_search_max_iter=line_search_max_iter,
+            n_critic_updates=n_critic_updates,
+            normalize_advantage=normalize_advantage,
+            target_kl=target_kl,
+            sub_sampling_factor=sub_sampling_factor,
+        )
+        self.n_real_steps, self.n_epochs, self.n_transition, self.n_policy = n_real_steps, n_epochs, n_transition, n_policy
+        self.horizon, self.n_queue, self.sigma_min, self.sigma_max = horizon, n_queue, sigma_min, sigma_max
+        self.delta, self.lambda_gp, self.ent_coef, self.eta, self.model_loss = delta, lambda_gp, ent_coef, eta, model_loss
+        self.n_dream_envs, self.dream_horizon, self.model_batch_size = n_dream_envs, dream_horizon, model_batch_size
+        self.model_learning_rate, self.critic_learning_rate = model_learning_rate, critic_learning_rate
+        self.model_ppo_epochs, self.model_clip_range = model_ppo_epochs, model_clip_range
+        self.reward_fn, self.termination_fn = reward_fn, termination_fn
+        self.transition_kwargs = transition_kwargs or {}
+        self.critic_kwargs = critic_kwargs or {}
+        self.state_clip, self.buffer_size = state_clip, buffer_size
+        self.generation = 0
+        self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
+        validate_settings(self)
+        if self.env is not None:
+            validate_spaces(self.observation_space, self.action_space, self._vec_normalize_env)
+            self.env_id = self.env_id or env_id_of(self.env)
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        self.set_random_seed(self.seed)
+        self.transition = GaussianTransition(self.observation_space, self.action_space, **self.transition_kwargs).to(
+            self.device
+        )
+        self.transition.eval()
+        self.critic = Critic(self.transition, **self.critic_kwargs).to(self.device)
+        reward_fn, termination_fn = self._resolve_env_fns()
+        self.imitation = ModelImitation(
+            self.transition,
+            self.critic,
+            termination_fn,
+            horizon=self.horizon,
+            batch_size=self.model_batch_size,
+            eta=self.eta,
+            delta=self.delta,
+            lambda_gp=self.lambda_gp,
+            model_loss=self.model_loss,
+            learning_rate=self.model_learning_rate,
+            critic_learning_rate=self.critic_learning_rate,
+            clip_range=self.model_clip_range,
+            n_ppo_epochs=self.model_ppo_epochs,
+        ).to(self.device)
+        self.real_data = RealTransitions(self.buffer_size, self.device)
+        self.dynamics = DreamDynamics(
+            self.transition,
+            self.real_data.all_obs,
+            reward_fn,
+            termination_fn,
+            self.action_space,
+            self.observation_space,
+            self.state_clip,
+        )
+        self.dream_env = DreamVecEnv(
+            self.dynamics, self.n_dream_envs, self.observation_space, self.action_space, self.dream_horizon, self.seed
+        )
+        self.trpo = MITRPO(
+            self.policy_class,
+            self.dream_env,
+            learning_rate=self.learning_rate,
+            ent_coef=self.ent_coef,
+            sigma_min=self.sigma_min,
+            sigma_max=self.sigma_max,
+            policy_kwargs=self.policy_kwargs,
+            seed=self.seed,
+            device=self.device,
+            **self.trpo_kwargs,
+        )
+        self.policy = self.trpo.policy
+        self._queue_modules: list[ActorCriticPolicy] = []
+        self._timings = {"real_collection": 0.0, "model_imitation": 0.0}
+
+    def _resolve_env_fns(self) -> tuple[Any, Any]:
+        """The dream's reward and termination: the user's, else the registered ones of the env, else learned heads."""
+        known = get_env_fns(self.env_id) if self.env_id is not None else None
+        reward_fn = self.reward_fn or (known.reward_fn if known else None)
+        termination_fn = self.termination_fn or (known.termination_fn if known else None)
+        self.learned_fns = None
+        if reward_fn is None or termination_fn is None:
+            self.learned_fns = LearnedEnvFns(self.transition).to(self.device)
+            missing = [name for name, fn in (("reward_fn", reward_fn), ("termination_fn", termination_fn)) if fn is None]
+            warnings.warn(
+                f"No {' or '.join(missing)} is known for env {self.env_id!r}: the dream uses a learned "
+                f"{' and a learned '.join(n.replace('_fn', '') for n in missing)} model trained on the real transitions. "
+                "Pass reward_fn= / termination_fn= (batched torch functions of (obs, action, next_obs)) for exact ones."
+            )
+            reward_fn = reward_fn or self.learned_fns.reward_fn
+            termination_fn = termination_fn or self.learned_fns.termination_fn
+        return reward_fn, termination_fn
+
+    def collect_real(self, callback: BaseCallback, n_steps: int) -> bool:
+        """
+        Algorithm 1, line 4: act with the current policy in the real env for ``n_steps`` steps (rounded up to a multiple
+        of the number of envs), store D_i with the true last observations of finished episodes, update the normaliser.
+
+        :param callback: The user's callbacks, called after every real vector step
+        :param n_steps: Number of real steps to collect
+        :return: False if a callback asked to stop training
+        """
+        assert self.env is not None and self._last_obs is not None, "No real env: call set_env() before learn()"
+        start, env, n_envs = time.perf_counter(), self.env, self.env.num_envs
+        n_iters = -(-n_steps // n_envs)
+        record: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "actions", "rewards", "next", "terminated", "truncated")}
+        self.policy.set_training_mode(False)
+        callback.on_rollout_start()
+        continue_training = True
+        for step in range(n_iters):
+            with th.no_grad():
+                actions, _, _ = self.policy(obs_as_tensor(self._last_obs, self.device))  # type: ignore[arg-type]
+            clipped_actions = np.clip(actions.cpu().numpy(), self.action_space.low, self.action_space.high)
+            new_obs, rewards, dones, infos = env.step(clipped_actions)
+            self.num_timesteps += n_envs
+            next_obs = np.array(new_obs, copy=True)
+            truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=bool)
+            for i in np.flatnonzero(dones):
+                next_obs[i] = infos[i]["terminal_observation"]
+            if not np.all(np.isfinite(next_obs)) or not np.all(np.isfinite(rewards)):
+                raise ValueError(
+                    f"The real env returned a non-finite observation or reward at generation {self.generation}, "
+                    f"step {step} of its collection ({self.num_timesteps} real steps in all). MIAgent cannot learn a "
+                    "model from NaN/inf states: check the env, or wrap it to end the episode on such states."
+                )
+            values = (self._last_obs, clipped_actions, rewards, next_obs, dones & ~truncated, truncated)
+            for key, value in zip(record, values, strict=True):
+                record[key].append(np.array(value, copy=True))
+            callback.update_locals(locals())
+            self._update_info_buffer(infos, dones)
+            self._last_obs, self._last_episode_starts = new_obs, dones
+            if not callback.on_step():
+                continue_training = False
+                break
+        callback.on_rollout_end()
+        chunk = self.real_data.add(self.generation, *(np.stack(record[key]) for key in record))
+        self.transition.obs_normalizer.update(th.cat([chunk.obs, chunk.next_obs]))
+        self._timings["real_collection"] += time.perf_counter() - start
+        return continue_training
+
+    def push_policy(self) -> None:
+        """Algorithm 1, line 5: push a frozen copy of pi_theta into the queue Q_pi (the oldest drops out past q)."""
+        self.policy_queue.append({k: v.detach().clone() for k, v in self.policy.state_dict().items()})
+        self.generation += 1
+
+    def queued_policies(self) -> list[ActorCriticPolicy]:
+        """:return: The queue Q_pi as policies, oldest first"""
+        while len(self._queue_modules) < len(self.policy_queue):
+            self._queue_modules.append(copy.deepcopy(self.policy))
+        for module, state in zip(self._queue_modules, self.policy_queue, strict=False):
+            module.load_state_dict(state)
+            module.set_training_mode(False)
+        return self._queue_modules[: len(self.policy_queue)]
+
+    def train_transition(self, n_updates: int) -> None:
+        """
+        Algorithm 1, lines 7-9: ``n_updates`` model-imitation updates of the transition and the critic on the real data
+        of the last q generations and the queued policies (and of the learned reward/termination heads, if any).
+
+        :param n_updates: Number of updates (n_transition)
+        """
+        start = time.perf_counter()
+        policies, history = self.queued_policies(), []
+        self.imitation.train()
+        for _ in range(n_updates):
+            stats = self.imitation.update(self.real_data, policies)
+            if self.learned_fns is not None:
+                stats.update(self.learned_fns.update(self.real_data))
+            self._check_finite(stats)
+            history.append(stats)
+        self.imitation.eval()
+        for key, value in mean_stats(history).items():
+            self.logger.record(f"mi/{key}", value)
+        self._timings["model_imitation"] += time.perf_counter() - start
+
+    def _check_finite(self, stats: dict[str, float]) -> None:
+        bad = sorted(key for key, value in stats.items() if not np.isfinite(value))
+        if bad:
+            part = (
+                "critic"
+                if any(k in ("critic_loss", "hinge_loss", "gradient_penalty", "w1_estimate") for k in bad)
+                else "transition"
+            )
+            raise FloatingPointError(
+                f"The {part} model produced non-finite values ({', '.join(bad)}) at generation {self.generation}. "
+                "Training stopped rather than continue on NaN: lower model_learning_rate / critic_learning_rate or eta."
+            )
+
+    def reset_dream(self) -> None:
+        """Start fresh dream episodes from real states, so the policy's next rollouts come from the current model."""
+        self.trpo._last_obs = self.dream_env.reset()
+        self.trpo._last_episode_starts = np.ones(self.dream_env.num_envs, dtype=bool)
+
+    def make_dream_env(self, max_episode_steps: int | None = None) -> DreamEnv:
+        """
+        :param max_episode_steps: Dream horizon (default: ``dream_horizon``)
+        :return: A single gymnasium env over the learned model, for any SB3 algorithm or the env checkers
+        """
+        return DreamEnv(self.dynamics, self.observation_space, self.action_space, max_episode_steps or self.dream_horizon)
+
+    def dump_logs(self) -> None:
+        """Write the generation's logs: real and dream returns, timings, and everything recorded since the last dump."""
+        elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        if self.ep_info_buffer:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
+        if self.dream_env.episode_returns:
+            self.logger.record("dream/ep_rew_mean", safe_mean(list(self.dream_env.episode_returns)))
+            self.logger.record("dream/ep_len_mean", safe_mean(list(self.dream_env.episode_lengths)))
+        self.logger.record("dream/clipped_states", self.dynamics.n_clipped)
+        self.logger.record("mi/generation", self.generation)
+        self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
+        self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.record("time/dream_timesteps", self.trpo.num_timesteps, exclude="tensorboard")
+        for key, seconds in self._timings.items():
+            self.logger.record(f"time/{key}_s", round(seconds, 2))
+        self.logger.record("time/dream_policy_s", round(elapsed - sum(self._timings.values()), 2))
+        self.logger.dump(step=self.num_timesteps)
+
+    def learn(
+        self: SelfMIAgent,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "MI",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMIAgent:
+        """
+        Train with Model Imitation for ``total_timesteps`` REAL env steps.
+
+        :param total_timesteps: Real env steps to take
+        :param callback: Callback(s) called at every real env step (EvalCallback, CheckpointCallback, ...)
+        :param log_interval: Dump the logs every ``log_interval`` generations
+        :param tb_log_name: The name of the run for tensorboard logging
+        :param reset_num_timesteps: Whether to reset the real-step counter
+        :param progress_bar: Display a progress bar of real steps (tqdm and rich)
+        :return: The trained agent
+        """
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        self.trpo.set_logger(self.logger)
+        self._timings = dict.fromkeys(self._timings, 0.0)
+        callback.on_training_start(locals(), globals())
+        loop = ModelImitationCallback(self, callback, total_timesteps, log_interval)
+        self.trpo.learn(total_timesteps=2**62, callback=loop, log_interval=None, reset_num_timesteps=False)  # type: ignore[arg-type]
+        callback.on_training_end()
+        return self
+
+    def _excluded_save_params(self) -> list[str]:
+        return [
+            *super()._excluded_save_params(),
+            "trpo", "dream_env", "dynamics", "imitation", "real_data", "transition", "critic", "learned_fns",
+            "_queue_modules", "_timings",
+        ]  # fmt: skip
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts = ["policy", "policy.optimizer", "transition", "critic", "imitation.value_net"]
+        state_dicts += ["imitation.transition_optimizer", "imitation.critic_optimizer", "imitation.value_optimizer"]
+        if self.learned_fns is not None:
+            state_dicts += ["learned_fns", "learned_fns.optimizer"]
+        return state_dicts, []

@@ -1,0 +1,65 @@
+"""Algorithm 1 of the paper, as an SB3 callback on the TRPO learner that trains in the dream."""
+
+from typing import TYPE_CHECKING
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+if TYPE_CHECKING:
+    from sb3_mi.agent import MIAgent
+
+
+class ModelImitationCallback(BaseCallback):
+    """
+    Drives Model Imitation from inside the inner TRPO's ``learn``. Each TRPO rollout is one TRPO iteration in the
+    dream; before it, this callback decides what else Algorithm 1 does:
+
+    .. code-block:: text
+
+        for generation i = 0, 1, 2, ...                      (until total_timesteps real steps)
+            collect D_i in the real env with pi_theta         (line 4; the user's callbacks see these steps)
+            push pi_theta into the queue Q_pi of length q     (line 5)
+            for N epochs:                                     (line 6)
+                n_transition model-imitation updates          (lines 7-9: Eq. (tloss) and Eq. (hinge-wgan-kai))
+                reset the dream from real start states
+                n_policy TRPO iterations in the dream         (lines 10-12: the rollouts between two such decisions)
+
+    :param agent: The MIAgent that owns the real env, the data, the models and the inner TRPO
+    :param callback: The user's callbacks, called on real env steps only (``model`` is the MIAgent)
+    :param total_timesteps: Real-step budget at which training stops
+    :param log_interval: Dump the logs every ``log_interval`` generations
+    """
+
+    def __init__(self, agent: "MIAgent", callback: BaseCallback, total_timesteps: int, log_interval: int = 1) -> None:
+        super().__init__(verbose=0)
+        self.agent, self.user_callback = agent, callback
+        self.total_timesteps, self.log_interval = total_timesteps, log_interval
+        self.iteration = 0  # TRPO iterations since the last real collection
+        self.epoch = 0  # epochs since the last real collection
+        self.continue_training = True
+
+    def _on_rollout_start(self) -> None:
+        if not self.continue_training:
+            return
+        agent = self.agent
+        if self.iteration % agent.n_policy == 0:
+            if self.epoch % agent.n_epochs == 0:
+                self.iteration = self.epoch = 0
+                done = agent.num_timesteps >= self.total_timesteps
+                if agent.generation > 0 and (done or agent.generation % self.log_interval == 0):
+                    agent.dump_logs()
+                if done:
+                    self.continue_training = False
+                    return
+                n_steps = min(agent.n_real_steps, self.total_timesteps - agent.num_timesteps)
+                if not agent.collect_real(self.user_callback, n_steps):  # line 4; False: a user callback stopped it
+                    agent.dump_logs()
+                    self.continue_training = False
+                    return
+                agent.push_policy()  # line 5
+            agent.train_transition(agent.n_transition)  # lines 7-9
+            agent.reset_dream()
+            self.epoch += 1
+        self.iteration += 1
+
+    def _on_step(self) -> bool:
+        return self.continue_training

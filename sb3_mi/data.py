@@ -1,0 +1,135 @@
+"""Real transitions D_i, stored by generation (Algorithm 1, line 4)."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch as th
+
+
+@dataclass
+class Generation:
+    """
+    The real transitions collected in one generation, as flat tensors in which each env's steps are contiguous.
+
+    ``steps_to_end[t]`` counts the steps from t to the end of its stretch of consecutive transitions
+    (an episode end or the end of the chunk), t included: a real segment of length L starts at t iff L <= steps_to_end[t].
+    """
+
+    index: int
+    obs: th.Tensor
+    actions: th.Tensor
+    rewards: th.Tensor
+    next_obs: th.Tensor
+    terminated: th.Tensor
+    steps_to_end: th.Tensor
+
+    def __len__(self) -> int:
+        return self.obs.shape[0]
+
+    def trim_front(self, n: int) -> None:
+        """Forget the oldest ``n`` transitions of this chunk."""
+        for name in ("obs", "actions", "rewards", "next_obs", "terminated", "steps_to_end"):
+            setattr(self, name, getattr(self, name)[n:])
+
+
+def steps_to_end(ends: np.ndarray) -> np.ndarray:
+    """
+    :param ends: Boolean flags, True where a stretch of consecutive transitions ends (its last transition)
+    :return: For each t, the number of steps from t to the next end, t and that end included
+    """
+    out = np.empty(len(ends), dtype=np.int64)
+    count = 0
+    for t in range(len(ends) - 1, -1, -1):
+        count = 1 if ends[t] else count + 1
+        out[t] = count
+    return out
+
+
+class RealTransitions:
+    """
+    The store of real transitions D_0, D_1, ..., one :class:`Generation` each, first in first out past ``buffer_size``.
+
+    :param buffer_size: Maximum number of transitions kept (the oldest are dropped first)
+    :param device: Torch device of the stored tensors
+    """
+
+    def __init__(self, buffer_size: int = 1_000_000, device: th.device | str = "cpu") -> None:
+        if buffer_size < 1:
+            raise ValueError(f"buffer_size must be at least 1, got {buffer_size}")
+        self.buffer_size = buffer_size
+        self.device = th.device(device)
+        self.generations: list[Generation] = []
+        self._all_obs: th.Tensor | None = None
+
+    def __len__(self) -> int:
+        return sum(len(chunk) for chunk in self.generations)
+
+    def add(
+        self,
+        index: int,
+        obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: np.ndarray,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+    ) -> Generation:
+        """
+        Store the chunk of generation ``index``. Arrays are time-major, shape (n_steps, n_envs, ...), as a VecEnv yields them;
+        ``next_obs`` holds the true last observation where an episode ended (not the reset one).
+
+        :return: The stored generation
+        """
+        n_steps, n_envs = rewards.shape
+
+        def env_major(x: np.ndarray) -> np.ndarray:
+            return np.swapaxes(x, 0, 1).reshape(n_steps * n_envs, *x.shape[2:])
+
+        ends = np.logical_or(terminated, truncated)
+        ends[-1, :] = True  # a chunk's last step ends its stretch: the next one was never recorded here
+        chunk = Generation(
+            index=index,
+            obs=th.as_tensor(env_major(obs), device=self.device),
+            actions=th.as_tensor(env_major(actions), device=self.device),
+            rewards=th.as_tensor(env_major(rewards), device=self.device),
+            next_obs=th.as_tensor(env_major(next_obs), device=self.device),
+            terminated=th.as_tensor(env_major(terminated), device=self.device),
+            steps_to_end=th.as_tensor(steps_to_end(env_major(ends)), device=self.device),
+        )
+        self.generations.append(chunk)
+        self._enforce_cap()
+        self._all_obs = None
+        return chunk
+
+    def _enforce_cap(self) -> None:
+        excess = len(self) - self.buffer_size
+        while excess > 0:
+            oldest = self.generations[0]
+            if len(oldest) <= excess:
+                self.generations.pop(0)
+                excess -= len(oldest)
+            else:
+                oldest.trim_front(excess)
+                excess = 0
+
+    def last(self, q: int) -> list[Generation]:
+        """:return: The chunks of the last ``q`` generations (fewer if fewer are stored), oldest first"""
+        return self.generations[-q:]
+
+    def all_obs(self) -> th.Tensor:
+        """:return: Every stored real state, shape (n, obs_dim): the start states of the dream env"""
+        if self._all_obs is None:
+            self._all_obs = th.cat([chunk.obs for chunk in self.generations]) if self.generations else th.empty(0)
+        return self._all_obs
+
+    def sample_segments(
+        self, chunk: Generation, n: int, horizon: int, generator: th.Generator | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Draw ``n`` real segments of at most ``horizon`` steps from a chunk.
+
+        :return: Start indices (n,) and lengths (n,), each length = min(horizon, steps_to_end[start])
+        """
+        starts = th.randint(len(chunk), (n,), generator=generator, device=self.device)
+        lengths = chunk.steps_to_end[starts].clamp(max=horizon)
+        return starts, lengths

@@ -1,0 +1,227 @@
+"""
+The "dream": the learned transition exposed as environments. :class:`DreamVecEnv` steps all its envs in one batched
+torch call (the inner TRPO trains in it); :class:`DreamEnv` is a single gymnasium env over the same model, for the env
+checkers and for any other SB3 algorithm. Both step on the model's MEAN, as the paper trains the policy.
+"""
+
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
+
+from sb3_mi.dynamics.transition import GaussianTransition
+
+RewardFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
+TerminationFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
+
+
+class DreamDynamics:
+    """
+    What both dream envs share: start states from real data, and one batched step s' = s + sigma_n * mu_phi(s, a)
+    with reward and termination from batched functions of (s, a, s').
+
+    :param transition: The learned transition model
+    :param start_states: A callable giving the current real states to start episodes from, shape (n, obs_dim)
+    :param reward_fn: Batched reward r(s, a, s') -> (batch,)
+    :param termination_fn: Batched termination (s, a, s') -> (batch,) bool
+    :param action_space: The real env's action space (actions are clipped to it)
+    :param observation_space: The real env's observation space (dream states are clipped to its bounds)
+    :param state_clip: Dream states are also clipped to [min - c * range, max + c * range] of the real start states, so a
+        model that runs away cannot feed the policy unbounded values; None disables this second clip
+    """
+
+    def __init__(
+        self,
+        transition: GaussianTransition,
+        start_states: Callable[[], th.Tensor],
+        reward_fn: RewardFn,
+        termination_fn: TerminationFn,
+        action_space: spaces.Box,
+        observation_space: spaces.Box,
+        state_clip: float | None = 1.0,
+    ) -> None:
+        self.transition, self.start_states = transition, start_states
+        self.obs_low = th.as_tensor(observation_space.low, dtype=th.float64)
+        self.obs_high = th.as_tensor(observation_space.high, dtype=th.float64)
+        self.reward_fn, self.termination_fn = reward_fn, termination_fn
+        self.action_low = th.as_tensor(action_space.low)
+        self.action_high = th.as_tensor(action_space.high)
+        self.state_clip = state_clip
+        self._bounds_for: th.Tensor | None = None
+        self._bounds: tuple[th.Tensor, th.Tensor] | None = None
+        self.n_clipped = 0  # dream steps whose next state had to be clipped
+
+    def draw_start_states(self, rng: np.random.Generator, n: int) -> th.Tensor:
+        """:return: ``n`` real states drawn uniformly with ``rng``"""
+        states = self.start_states()
+        if len(states) == 0:
+            raise RuntimeError(
+                "The dream env has no start states: it starts its episodes from real states, and no real data has "
+                "been collected yet. Collect real transitions first (MIAgent.learn does so before dreaming)."
+            )
+        return states[th.as_tensor(rng.integers(len(states), size=n))]
+
+    def state_bounds(self) -> tuple[th.Tensor, th.Tensor]:
+        """:return: The box dream states are clipped to: the observation space, narrowed by ``state_clip``"""
+        states = self.start_states()
+        if self._bounds is None or self._bounds_for is not states:
+            low, high = self.obs_low, self.obs_high
+            if self.state_clip is not None:
+                data_low, data_high = states.min(dim=0).values.double(), states.max(dim=0).values.double()
+                margin = self.state_clip * (data_high - data_low)
+                low, high = th.max(low, data_low - margin), th.min(high, data_high + margin)
+            self._bounds, self._bounds_for = (low, high), states
+        return self._bounds
+
+    @th.no_grad()
+    def step(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        One batched dream step.
+
+        :param obs: Current states (batch, obs_dim)
+        :param actions: Actions (batch, act_dim), clipped here to the action space
+        :return: Next states, rewards (float32) and terminations (bool)
+        """
+        actions = th.max(th.min(actions.to(self.action_low.dtype), self.action_high), self.action_low).to(obs.dtype)
+        next_obs = self.transition.predict_mean(obs, actions)
+        low, high = self.state_bounds()
+        clipped = th.max(th.min(next_obs, high.to(obs.dtype)), low.to(obs.dtype))
+        self.n_clipped += int((clipped != next_obs).any(dim=-1).sum())
+        next_obs = clipped
+        rewards = self.reward_fn(obs, actions, next_obs).reshape(-1).float()
+        terminated = self.termination_fn(obs, actions, next_obs).reshape(-1).bool()
+        return next_obs, rewards, terminated
+
+
+class DreamVecEnv(VecEnv):
+    """
+    A VecEnv of ``num_envs`` dream episodes stepped together: one batched forward of the transition per ``step``.
+    Episodes start from real states and are cut after ``max_episode_steps`` dream steps (reported the SB3 way:
+    ``terminal_observation`` and ``TimeLimit.truncated`` in the infos). Infos carry no Monitor "episode" key, so dream
+    returns never mix with the real ``rollout/ep_rew_mean``; they are kept in ``episode_returns``.
+
+    :param dynamics: The shared dream dynamics
+    :param num_envs: Number of dream episodes run side by side
+    :param observation_space: The real env's observation space (the dream's equals it exactly)
+    :param action_space: The real env's action space
+    :param max_episode_steps: Dream horizon of the policy's episodes
+    :param seed: Seed of the start-state draws
+    """
+
+    def __init__(
+        self,
+        dynamics: DreamDynamics,
+        num_envs: int,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        max_episode_steps: int = 200,
+        seed: int | None = None,
+    ) -> None:
+        super().__init__(num_envs, observation_space, action_space)
+        self.dynamics, self.max_episode_steps = dynamics, max_episode_steps
+        self.rng = np.random.default_rng(seed)
+        self.dtype = th.float64 if observation_space.dtype == np.float64 else th.float32
+        self.states = th.zeros((num_envs, *observation_space.shape), dtype=self.dtype)
+        self.elapsed = th.zeros(num_envs, dtype=th.long)
+        self.returns = th.zeros(num_envs, dtype=th.float64)
+        self.episode_returns: deque[float] = deque(maxlen=100)
+        self.episode_lengths: deque[int] = deque(maxlen=100)
+        self._actions: th.Tensor | None = None
+
+    def reset(self) -> np.ndarray:
+        if self._seeds[0] is not None:
+            self.rng = np.random.default_rng(self._seeds[0])
+        self._reset_seeds()
+        self._reset_options()
+        self.states = self.dynamics.draw_start_states(self.rng, self.num_envs).to(self.dtype)
+        self.elapsed.zero_()
+        self.returns.zero_()
+        return self.states.numpy().astype(self.observation_space.dtype, copy=True)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = th.as_tensor(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        assert self._actions is not None, "step_async must be called before step_wait"
+        next_states, rewards, terminated = self.dynamics.step(self.states, self._actions)
+        self.elapsed += 1
+        self.returns += rewards.double()
+        truncated = (self.elapsed >= self.max_episode_steps) & ~terminated
+        dones = terminated | truncated
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        next_np = next_states.numpy().astype(self.observation_space.dtype, copy=True)
+        done_idx = th.nonzero(dones).flatten()
+        if len(done_idx) > 0:
+            for i in done_idx.tolist():
+                infos[i]["terminal_observation"] = next_np[i].copy()
+                infos[i]["TimeLimit.truncated"] = bool(truncated[i])
+            self.episode_returns.extend(self.returns[done_idx].tolist())
+            self.episode_lengths.extend(self.elapsed[done_idx].tolist())
+            next_states = next_states.clone()
+            next_states[done_idx] = self.dynamics.draw_start_states(self.rng, len(done_idx)).to(self.dtype)
+            next_np[done_idx.numpy()] = next_states[done_idx].numpy()
+            self.elapsed[done_idx] = 0
+            self.returns[done_idx] = 0.0
+        self.states = next_states
+        return next_np, rewards.numpy().copy(), dones.numpy().copy(), infos
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+
+class DreamEnv(gym.Env):
+    """
+    One dream episode as a gymnasium env, over the same model as :class:`DreamVecEnv`: for
+    ``gymnasium.utils.env_checker.check_env`` and SB3's ``check_env``, and for training any SB3 algorithm
+    (PPO, SAC, TRPO...) inside the learned model. Start states are drawn with ``self.np_random``, so
+    ``reset(seed=...)`` is reproducible.
+
+    :param dynamics: The shared dream dynamics
+    :param observation_space: The real env's observation space
+    :param action_space: The real env's action space
+    :param max_episode_steps: Dream horizon (truncation)
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(
+        self, dynamics: DreamDynamics, observation_space: spaces.Box, action_space: spaces.Box, max_episode_steps: int = 200
+    ) -> None:
+        super().__init__()
+        self.dynamics, self.max_episode_steps = dynamics, max_episode_steps
+        self.observation_space, self.action_space = observation_space, action_space
+        self.dtype = th.float64 if observation_space.dtype == np.float64 else th.float32
+        self.state = th.zeros((1, *observation_space.shape), dtype=self.dtype)
+        self.elapsed = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self.state = self.dynamics.draw_start_states(self.np_random, 1).to(self.dtype)
+        self.elapsed = 0
+        return self.state[0].numpy().astype(self.observation_space.dtype, copy=True), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        action_t = th.as_tensor(np.asarray(action, dtype=self.action_space.dtype)).reshape(1, -1)
+        self.state, reward, terminated = self.dynamics.step(self.state, action_t)
+        self.elapsed += 1
+        truncated = self.elapsed >= self.max_episode_steps and not bool(terminated[0])
+        obs = self.state[0].numpy().astype(self.observation_space.dtype, copy=True)
+        return obs, float(reward[0]), bool(terminated[0]), bool(truncated), {}

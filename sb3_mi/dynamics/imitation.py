@@ -1,0 +1,328 @@
+"""
+The model-imitation update (Algorithm 1, lines 7-9): synthetic rollouts of the queued policies in the learned model,
+one critic step on the hinge loss (Eq. hinge-wgan-kai) with gradient penalty, and one PPO step of the transition model
+on the critic's pseudo-reward plus eta times the L2 loss (Eq. tloss).
+"""
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+from torch import nn
+
+from sb3_mi.data import Generation, RealTransitions
+from sb3_mi.dynamics.critic import Critic, gradient_penalty, hinge_loss, wasserstein_estimate
+from sb3_mi.dynamics.transition import GaussianTransition, mlp
+
+TerminationFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
+
+
+@dataclass
+class Segments:
+    """
+    Batches of short trajectories, shape (batch, horizon, ...), with ``valid`` marking the steps that exist
+    (a step exists if it is within the real segment's length and no earlier step terminated).
+    """
+
+    obs: th.Tensor
+    actions: th.Tensor
+    next_obs: th.Tensor
+    valid: th.Tensor
+    deltas: th.Tensor | None = None  # sampled normalised deltas (synthetic rollouts only)
+
+
+def real_segments(chunk: Generation, starts: th.Tensor, lengths: th.Tensor, horizon: int) -> Segments:
+    """:return: The real segments of ``chunk`` that begin at ``starts``, each ``lengths`` long (padded to ``horizon``)"""
+    steps = th.arange(horizon, device=starts.device)
+    index = (starts[:, None] + steps[None, :]).clamp(max=len(chunk) - 1)
+    return Segments(chunk.obs[index], chunk.actions[index], chunk.next_obs[index], steps[None, :] < lengths[:, None])
+
+
+@th.no_grad()
+def synthetic_rollouts(
+    transition: GaussianTransition,
+    policy: BasePolicy,
+    start_obs: th.Tensor,
+    lengths: th.Tensor,
+    horizon: int,
+    termination_fn: TerminationFn,
+    action_low: th.Tensor,
+    action_high: th.Tensor,
+) -> Segments:
+    """
+    Roll the learned model out from real start states under a fixed policy, sampling s' ~ T_phi (Sec. "Sampling
+    Technique for Transition Learning": N short trajectories from real initial states).
+
+    :param transition: The Gaussian transition model
+    :param policy: A queued policy pi_j (its std already clipped), acting stochastically
+    :param start_obs: Real start states (batch, obs_dim)
+    :param lengths: Lengths of the real segments beginning at the start states: step k exists if k < length
+    :param horizon: Rollout length
+    :param termination_fn: Batched termination function; steps after a terminal one are marked invalid
+    :param action_low: Lower action bounds (actions are clipped as the env clips them)
+    :param action_high: Upper action bounds
+    :return: The synthetic segments, with the sampled normalised deltas
+    """
+    obs_seq, act_seq, next_seq, delta_seq, valid_seq = [], [], [], [], []
+    obs = start_obs
+    alive = th.ones(start_obs.shape[0], dtype=th.bool, device=start_obs.device)
+    for step in range(horizon):
+        actions = policy.get_distribution(obs.float()).sample()
+        actions = th.max(th.min(actions, action_high), action_low).to(start_obs.dtype)
+        next_obs, delta = transition.sample(obs, actions)
+        valid = alive & (step < lengths)
+        (
+            obs_seq.append(obs),
+            act_seq.append(actions),
+            next_seq.append(next_obs),
+            delta_seq.append(delta),
+            valid_seq.append(valid),
+        )
+        alive = alive & ~termination_fn(obs, actions, next_obs).bool()
+        obs = next_obs
+    stack = lambda seq: th.stack(seq, dim=1)  # noqa: E731
+    return Segments(stack(obs_seq), stack(act_seq), stack(next_seq), stack(valid_seq), deltas=stack(delta_seq))
+
+
+def gae(rewards: th.Tensor, values: th.Tensor, valid: th.Tensor, gamma: float, gae_lambda: float) -> th.Tensor:
+    """
+    Generalised advantage estimation (Schulman et al., 2016) over finite, masked rollouts: the hat A_t of Eq. (obj_ppo)
+    for the transition MDP whose reward is the pseudo-reward f(s_t, a_t, s_{t+1}). A rollout ends at its last valid
+    step and is not bootstrapped: the short-trajectory objective is a finite sum.
+
+    :param rewards: Pseudo-rewards (batch, horizon)
+    :param values: Value estimates (batch, horizon)
+    :param valid: Step masks (batch, horizon)
+    :param gamma: Discount factor
+    :param gae_lambda: GAE lambda
+    :return: Advantages (batch, horizon), zero on invalid steps
+    """
+    mask = valid.to(rewards.dtype)
+    advantages = th.zeros_like(rewards)
+    next_advantage = th.zeros_like(rewards[:, 0])
+    next_value = th.zeros_like(rewards[:, 0])
+    next_mask = th.zeros_like(rewards[:, 0])
+    for step in reversed(range(rewards.shape[1])):
+        td_error = rewards[:, step] + gamma * next_value * next_mask - values[:, step]
+        next_advantage = (td_error + gamma * gae_lambda * next_mask * next_advantage) * mask[:, step]
+        advantages[:, step] = next_advantage
+        next_value, next_mask = values[:, step], mask[:, step]
+    return advantages
+
+
+def ppo_objective(log_prob: th.Tensor, old_log_prob: th.Tensor, advantages: th.Tensor, clip_range: float) -> th.Tensor:
+    """
+    L_PPO of Eq. (obj_ppo): E_t[min(r_t A_t, clip(r_t, 1 - eps, 1 + eps) A_t)], r_t = T_phi(s_{t+1}|s_t,a_t) / T_phi_old(...).
+
+    :param log_prob: log T_phi of the sampled transitions
+    :param old_log_prob: log T_phi_old of the same transitions (at sampling time)
+    :param advantages: Advantages
+    :param clip_range: epsilon
+    :return: Scalar objective, to maximise
+    """
+    ratio = th.exp(log_prob - old_log_prob)
+    return th.min(ratio * advantages, th.clamp(ratio, 1 - clip_range, 1 + clip_range) * advantages).mean()
+
+
+def transition_loss(ppo: th.Tensor, l2: th.Tensor, eta: float) -> th.Tensor:
+    """:return: L_transition = -L_PPO + eta * L_l2, Eq. (tloss)"""
+    return -ppo + eta * l2
+
+
+class ModelImitation(nn.Module):
+    """
+    The transition learner of Model Imitation. Holds the optimizers of the transition and the critic and a value
+    network for the transition's PPO (state (s, a, k/horizon) of the transition MDP).
+
+    :param transition: The Gaussian transition model (the generator)
+    :param critic: The WGAN critic
+    :param termination_fn: Batched termination function used to cut synthetic rollouts
+    :param horizon: Length of the synthetic rollouts ("horizon for model update")
+    :param batch_size: Number of rollouts per queued policy in one update
+    :param eta: Weight of the L2 loss (Eq. tloss)
+    :param delta: Hinge margin (Eq. hinge-wgan-kai)
+    :param lambda_gp: Gradient penalty weight
+    :param model_loss: "wgan" (Model Imitation) or "l2" (the ablation: the same network and data, L2 loss only)
+    :param learning_rate: Adam learning rate of the transition (and of its value network)
+    :param critic_learning_rate: Adam learning rate of the critic
+    :param clip_range: PPO clip range epsilon
+    :param gamma: Discount of the pseudo-reward
+    :param gae_lambda: GAE lambda of the pseudo-reward
+    :param n_ppo_epochs: Gradient steps on one batch of synthetic rollouts (the clipped ratio keeps them close)
+    :param value_net_arch: Hidden sizes of the value network
+    """
+
+    def __init__(
+        self,
+        transition: GaussianTransition,
+        critic: Critic,
+        termination_fn: TerminationFn,
+        horizon: int = 20,
+        batch_size: int = 64,
+        eta: float = 10.0,
+        delta: float = 1.0,
+        lambda_gp: float = 10.0,
+        model_loss: str = "wgan",
+        learning_rate: float = 3e-4,
+        critic_learning_rate: float = 1e-4,
+        clip_range: float = 0.2,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.95,
+        n_ppo_epochs: int = 3,
+        value_net_arch: Sequence[int] = (64, 64),
+    ) -> None:
+        super().__init__()
+        self.transition, self.critic, self.termination_fn = transition, critic, termination_fn
+        self.horizon, self.batch_size, self.eta, self.delta, self.lambda_gp = horizon, batch_size, eta, delta, lambda_gp
+        self.model_loss, self.clip_range, self.gamma, self.gae_lambda = model_loss, clip_range, gamma, gae_lambda
+        self.n_ppo_epochs = n_ppo_epochs
+        self.value_net = mlp(transition.obs_dim + transition.act_dim + 1, 1, value_net_arch, nn.Tanh, spectral_norm=False)
+        self.transition_optimizer = th.optim.Adam(transition.parameters(), lr=learning_rate)
+        self.critic_optimizer = th.optim.Adam(critic.parameters(), lr=critic_learning_rate, betas=(0.5, 0.9))
+        self.value_optimizer = th.optim.Adam(self.value_net.parameters(), lr=learning_rate)
+
+    def values(self, segments: Segments) -> th.Tensor:
+        """:return: V(s_k, a_k, k / horizon) of the transition MDP, shape (batch, horizon)"""
+        batch, horizon = segments.valid.shape
+        inputs = self.transition.inputs(segments.obs.flatten(0, 1), segments.actions.flatten(0, 1))
+        time = (th.arange(horizon, device=inputs.device, dtype=inputs.dtype) / horizon).repeat(batch)[:, None]
+        return self.value_net(th.cat([inputs, time], dim=-1)).view(batch, horizon)
+
+    def sample(self, data: RealTransitions, policies: Sequence[BasePolicy]) -> tuple[Segments, Segments]:
+        """
+        Real segments from the last q generations D_{i-q+1..i} and, from the same start states, synthetic rollouts
+        of the policy pi_j that collected each D_j: samples of the mixtures rho^{pi^(q)} of Eq. (hinge-wgan-kai).
+
+        :param data: The real transitions
+        :param policies: The queued policies, oldest first, one per generation in ``data.last(len(policies))``
+        :return: Real and synthetic segments, concatenated over the queue
+        """
+        chunks = data.last(len(policies))
+        policies = policies[-len(chunks) :]
+        low = self.transition.action_center - self.transition.action_half_range
+        high = self.transition.action_center + self.transition.action_half_range
+        real, fake = [], []
+        for chunk, policy in zip(chunks, policies, strict=True):
+            starts, lengths = data.sample_segments(chunk, self.batch_size, self.horizon)
+            real.append(real_segments(chunk, starts, lengths, self.horizon))
+            fake.append(
+                synthetic_rollouts(
+                    self.transition, policy, chunk.obs[starts], lengths, self.horizon, self.termination_fn, low, high
+                )
+            )
+
+        def cat(parts: list[Segments]) -> Segments:
+            fields = ("obs", "actions", "next_obs", "valid", "deltas")
+            joined = {
+                name: th.cat([getattr(p, name) for p in parts]) for name in fields if getattr(parts[0], name) is not None
+            }
+            return Segments(**joined)
+
+        return cat(real), cat(fake)
+
+    def critic_step(self, real: th.Tensor, fake: th.Tensor) -> dict[str, float]:
+        """
+        One Adam step of the critic on Eq. (hinge-wgan-kai) plus lambda times the gradient penalty.
+
+        :param real: Features of real triples
+        :param fake: Features of synthetic triples
+        :return: Statistics to log
+        """
+        f_real, f_fake = self.critic(real), self.critic(fake)
+        hinge = hinge_loss(f_real, f_fake, self.delta)
+        n_pairs = min(len(real), len(fake))
+        pairs_real = real[th.randperm(len(real), device=real.device)[:n_pairs]]
+        pairs_fake = fake[th.randperm(len(fake), device=fake.device)[:n_pairs]]
+        penalty = gradient_penalty(self.critic, pairs_real, pairs_fake)
+        loss = hinge + self.lambda_gp * penalty
+        self.critic_optimizer.zero_grad()
+        loss.backward()
+        self.critic_optimizer.step()
+        return {
+            "critic_loss": loss.item(),
+            "hinge_loss": hinge.item(),
+            "gradient_penalty": penalty.item(),
+            "w1_estimate": wasserstein_estimate(f_real, f_fake).item(),
+        }
+
+    def transition_step(self, fake: Segments, real_obs: th.Tensor, real_actions: th.Tensor, real_next: th.Tensor) -> dict:
+        """
+        Update the transition by Eq. (tloss): PPO on the critic's (untruncated) pseudo-reward f over the synthetic
+        rollouts, plus eta times the L2 loss on the real triples. With ``model_loss="l2"`` only the L2 term is used.
+
+        :param fake: Synthetic rollouts (with their sampled deltas)
+        :param real_obs: Real states
+        :param real_actions: Real actions
+        :param real_next: Real next states
+        :return: Statistics to log
+        """
+        stats: dict[str, float] = {}
+        if self.model_loss == "l2":
+            loss = self.transition.l2_loss(real_obs, real_actions, real_next)
+            self.transition_optimizer.zero_grad()
+            loss.backward()
+            self.transition_optimizer.step()
+            return {"l2_loss": loss.item()}
+        valid = fake.valid
+        flat = lambda x: x.flatten(0, 1)[valid.flatten()]  # noqa: E731
+        obs, actions, deltas = flat(fake.obs), flat(fake.actions), flat(fake.deltas)
+        with th.no_grad():
+            rewards = self.critic(Critic.features(self.transition, fake.obs, fake.actions, fake.next_obs).flatten(0, 1))
+            rewards = rewards.view(valid.shape)
+            values = self.values(fake)
+            advantages_all = gae(rewards, values, valid, self.gamma, self.gae_lambda)
+            returns = (advantages_all + values)[valid]
+            advantages = advantages_all[valid]
+            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+            old_log_prob = self.transition.log_prob(obs, actions, deltas)
+        for _ in range(self.n_ppo_epochs):
+            log_prob = self.transition.log_prob(obs, actions, deltas)
+            ppo = ppo_objective(log_prob, old_log_prob, advantages, self.clip_range)
+            l2 = self.transition.l2_loss(real_obs, real_actions, real_next)
+            loss = transition_loss(ppo, l2, self.eta)
+            self.transition_optimizer.zero_grad()
+            loss.backward()
+            self.transition_optimizer.step()
+        value_loss = (self.values(fake)[valid] - returns).pow(2).mean()
+        self.value_optimizer.zero_grad()
+        value_loss.backward()
+        self.value_optimizer.step()
+        with th.no_grad():
+            ratio = th.exp(log_prob - old_log_prob)
+        stats.update(
+            pseudo_reward=rewards[valid].mean().item(),
+            ppo_objective=ppo.item(),
+            l2_loss=l2.item(),
+            transition_loss=loss.item(),
+            ratio_mean=ratio.mean().item(),
+            ratio_max=ratio.max().item(),
+            clip_fraction=((ratio - 1).abs() > self.clip_range).float().mean().item(),
+            value_loss=value_loss.item(),
+        )
+        return stats
+
+    def update(self, data: RealTransitions, policies: Sequence[BasePolicy]) -> dict[str, float]:
+        """
+        One model-imitation update (one of the n_transition of Algorithm 1, line 8): sample, critic step, transition step.
+
+        :param data: The real transitions
+        :param policies: The policy queue Q_pi, oldest first
+        :return: Statistics to log
+        """
+        real, fake = self.sample(data, policies)
+        real_obs, real_actions, real_next = (x[real.valid] for x in (real.obs, real.actions, real.next_obs))
+        stats: dict[str, float] = {}
+        if self.model_loss == "wgan":
+            real_features = Critic.features(self.transition, real_obs, real_actions, real_next)
+            fake_features = Critic.features(self.transition, *(x[fake.valid] for x in (fake.obs, fake.actions, fake.next_obs)))
+            stats.update(self.critic_step(real_features, fake_features))
+        stats.update(self.transition_step(fake, real_obs, real_actions, real_next))
+        stats["synthetic_steps"] = float(fake.valid.sum().item())
+        return stats
+
+
+def mean_stats(history: list[dict[str, float]]) -> dict[str, float]:
+    """:return: The mean of each statistic over several updates"""
+    return {key: float(np.mean([h[key] for h in history])) for key in history[0]} if history else {}

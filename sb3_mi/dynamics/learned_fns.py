@@ -1,0 +1,70 @@
+"""A learned reward head and termination classifier, for envs with no known reward or termination function."""
+
+from collections.abc import Sequence
+
+import torch as th
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_mi.data import RealTransitions
+from sb3_mi.dynamics.critic import Critic
+from sb3_mi.dynamics.transition import GaussianTransition, mlp
+
+
+class LearnedEnvFns(nn.Module):
+    """
+    r_psi(s, a, s') regressed on the real rewards, and a classifier of the real terminations. The classifier says
+    "not terminated" until the real data has held a termination (so an env without terminations never gets one).
+
+    :param transition: The transition model (its normaliser and action scaling give the input features)
+    :param net_arch: Hidden sizes of both heads
+    :param learning_rate: Adam learning rate
+    :param batch_size: Real transitions per update
+    """
+
+    def __init__(
+        self,
+        transition: GaussianTransition,
+        net_arch: Sequence[int] = (64, 64),
+        learning_rate: float = 1e-3,
+        batch_size: int = 256,
+    ) -> None:
+        super().__init__()
+        self.transition = transition
+        in_dim = 2 * transition.obs_dim + transition.act_dim
+        self.reward_net = mlp(in_dim, 1, net_arch, nn.ReLU, spectral_norm=False)
+        self.termination_net = mlp(in_dim, 1, net_arch, nn.ReLU, spectral_norm=False)
+        self.register_buffer("has_terminations", th.zeros((), dtype=th.bool))
+        self.batch_size = batch_size
+        self.optimizer = th.optim.Adam([*self.reward_net.parameters(), *self.termination_net.parameters()], lr=learning_rate)
+
+    @th.no_grad()
+    def reward_fn(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
+        """:return: The learned reward of each triple, shape (batch,)"""
+        return self.reward_net(Critic.features(self.transition, obs, action, next_obs)).squeeze(-1)
+
+    @th.no_grad()
+    def termination_fn(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
+        """:return: Whether each triple ends its episode (classifier probability > 0.5), shape (batch,) bool"""
+        if not bool(self.has_terminations):
+            return th.zeros(obs.shape[0], dtype=th.bool, device=obs.device)
+        return self.termination_net(Critic.features(self.transition, obs, action, next_obs)).squeeze(-1) > 0.0
+
+    def update(self, data: RealTransitions) -> dict[str, float]:
+        """
+        One Adam step on a random batch of real transitions: MSE on rewards, binary cross-entropy on terminations.
+
+        :param data: The real transitions
+        :return: Statistics to log
+        """
+        chunk = data.generations[int(th.randint(len(data.generations), ()))]
+        idx = th.randint(len(chunk), (self.batch_size,))
+        features = Critic.features(self.transition, chunk.obs[idx], chunk.actions[idx], chunk.next_obs[idx])
+        reward_loss = F.mse_loss(self.reward_net(features).squeeze(-1), chunk.rewards[idx].float())
+        terminated = chunk.terminated[idx].float()
+        self.has_terminations |= bool(chunk.terminated.any())
+        termination_loss = F.binary_cross_entropy_with_logits(self.termination_net(features).squeeze(-1), terminated)
+        self.optimizer.zero_grad()
+        (reward_loss + termination_loss).backward()
+        self.optimizer.step()
+        return {"learned_reward_loss": reward_loss.item(), "learned_termination_loss": termination_loss.item()}

@@ -1,0 +1,132 @@
+"""The Gaussian transition model T_phi(s' | s, a) = N(mu_phi(s, a), Sigma_phi(s, a)) of the paper."""
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from torch import nn
+from torch.nn.utils.parametrizations import spectral_norm as add_spectral_norm
+
+from sb3_mi.dynamics.normalizer import RunningNormalizer
+
+
+def mlp(in_dim: int, out_dim: int, net_arch: Sequence[int], activation: type[nn.Module], spectral_norm: bool) -> nn.Sequential:
+    """
+    A multi-layer perceptron.
+
+    :param in_dim: Input size
+    :param out_dim: Output size
+    :param net_arch: Sizes of the hidden layers
+    :param activation: Activation class put after each hidden layer
+    :param spectral_norm: Spectrally normalise the hidden layers (Miyato et al., 2018); the output layer is left free
+        so that the network can still reach outputs of any scale
+    :return: The network
+    """
+    layers: list[nn.Module] = []
+    last = in_dim
+    for size in net_arch:
+        linear = nn.Linear(last, size)
+        layers += [add_spectral_norm(linear) if spectral_norm else linear, activation()]
+        last = size
+    layers.append(nn.Linear(last, out_dim))
+    return nn.Sequential(*layers)
+
+
+class GaussianTransition(nn.Module):
+    """
+    Gaussian transition model. The network reads the normalised state (s - mu_n) / sigma_n and the action
+    scaled to [-1, 1], and outputs the mean and log-std of the normalised state delta (s' - s) / sigma_n
+    (paper, appendix "Implementation Details"). The state normaliser is a sub-module, so it is saved with the model.
+
+    :param observation_space: The (flat Box) observation space of the real env
+    :param action_space: The (Box) action space of the real env
+    :param net_arch: Hidden layer sizes
+    :param activation_fn: Activation function
+    :param spectral_norm: Spectral normalisation of the hidden layers (on in the paper)
+    :param log_std_bounds: The log-std of the normalised delta is squashed into this interval
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Box,
+        action_space: spaces.Box,
+        net_arch: Sequence[int] = (200, 200),
+        activation_fn: type[nn.Module] = nn.ReLU,
+        spectral_norm: bool = True,
+        log_std_bounds: tuple[float, float] = (-10.0, 1.0),
+    ) -> None:
+        super().__init__()
+        self.obs_dim = int(np.prod(observation_space.shape))
+        self.act_dim = int(np.prod(action_space.shape))
+        self.obs_normalizer = RunningNormalizer(self.obs_dim)
+        low, high = (th.as_tensor(bound, dtype=th.float32) for bound in (action_space.low, action_space.high))
+        self.register_buffer("action_center", (high + low) / 2)
+        self.register_buffer("action_half_range", (high - low) / 2)
+        self.log_std_bounds = log_std_bounds
+        self.net = mlp(self.obs_dim + self.act_dim, 2 * self.obs_dim, net_arch, activation_fn, spectral_norm)
+
+    def inputs(self, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
+        """:return: The network input: normalised state and action scaled to [-1, 1], as float32"""
+        scaled_action = (action.float() - self.action_center) / self.action_half_range
+        return th.cat([self.obs_normalizer.normalize(obs).float(), scaled_action], dim=-1)
+
+    def forward(self, obs: th.Tensor, action: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        :param obs: States, shape (batch, obs_dim), float32 or float64
+        :param action: Actions, shape (batch, act_dim)
+        :return: Mean and log-std of the normalised delta (s' - s) / sigma_n, each (batch, obs_dim), float32
+        """
+        mean, raw_log_std = self.net(self.inputs(obs, action)).chunk(2, dim=-1)
+        low, high = self.log_std_bounds
+        log_std = low + 0.5 * (high - low) * (th.tanh(raw_log_std) + 1.0)
+        return mean, log_std
+
+    def normalized_delta(self, obs: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
+        """:return: (s' - s) / sigma_n, the quantity the network models, as float32"""
+        return ((next_obs - obs) / self.obs_normalizer.std.to(obs.dtype)).float()
+
+    def to_next_obs(self, obs: th.Tensor, normalized_delta: th.Tensor) -> th.Tensor:
+        """:return: s' = s + sigma_n * delta, in the dtype of ``obs``"""
+        return obs + normalized_delta.to(obs.dtype) * self.obs_normalizer.std.to(obs.dtype)
+
+    def sample(self, obs: th.Tensor, action: th.Tensor, generator: th.Generator | None = None) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Draw s' ~ T_phi(. | s, a).
+
+        :param obs: States
+        :param action: Actions
+        :param generator: Torch generator for the Gaussian noise (for reproducible rollouts)
+        :return: The next states and the sampled normalised deltas (whose log-probability the PPO ratio needs)
+        """
+        mean, log_std = self(obs, action)
+        noise = th.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+        delta = mean + log_std.exp() * noise
+        return self.to_next_obs(obs, delta), delta
+
+    @th.no_grad()
+    def predict_mean(self, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
+        """:return: s + sigma_n * mu_phi(s, a): the next state the dream env uses (the paper trains the policy on the mean)"""
+        mean, _ = self(obs, action)
+        return self.to_next_obs(obs, mean)
+
+    def log_prob(self, obs: th.Tensor, action: th.Tensor, normalized_delta: th.Tensor) -> th.Tensor:
+        """
+        :return: log T_phi of the given normalised deltas, summed over state dimensions, shape (batch,).
+            The log-density of s' itself differs by the constant -sum(log sigma_n), which cancels in the PPO ratio.
+        """
+        mean, log_std = self(obs, action)
+        return th.distributions.Normal(mean, log_std.exp()).log_prob(normalized_delta).sum(dim=-1)
+
+    def l2_loss(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
+        """
+        The L2 term L_l2 of Eq. (tloss): squared distance between mu_phi(s, a) and the real next state,
+        in normalised delta units, averaged over the batch and the state dimensions.
+
+        :param obs: Real states
+        :param action: Real actions
+        :param next_obs: Real next states
+        :return: Scalar loss
+        """
+        mean, _ = self(obs, action)
+        return (mean - self.normalized_delta(obs, next_obs)).pow(2).mean()

@@ -1,0 +1,26 @@
+import pytest
+import torch as th
+
+th.set_num_threads(1)
+
+# Small networks and budgets: the tests check behaviour, the benchmarks check learning.
+TINY = dict(
+    n_real_steps=200,
+    n_transition=3,
+    n_policy=2,
+    n_steps=32,
+    batch_size=32,
+    n_dream_envs=4,
+    dream_horizon=50,
+    model_batch_size=16,
+    horizon=5,
+    n_critic_updates=1,
+    policy_kwargs=dict(net_arch=[16]),
+    transition_kwargs=dict(net_arch=[32, 32]),
+    critic_kwargs=dict(net_arch=[32]),
+)
+
+
+@pytest.fixture
+def tiny() -> dict:
+    return {**TINY, "policy_kwargs": dict(net_arch=[16])}

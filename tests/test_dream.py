@@ -1,0 +1,90 @@
+"""The dream environments: the env checkers, batched stepping, SB3 truncation conventions, other algorithms."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from sb3_mi import DreamEnv, DreamVecEnv, MIAgent
+
+
+@pytest.fixture(scope="module")
+def trained_agent():
+    from conftest import TINY
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **TINY)
+    return agent.learn(400)
+
+
+def test_dream_env_passes_the_checkers(trained_agent):
+    env = trained_agent.make_dream_env()
+    assert isinstance(env, DreamEnv)
+    gym_check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=True)
+
+
+def test_dream_spaces_equal_the_real_ones():
+    env = gym.make("InvertedPendulum-v5")
+    agent = MIAgent("MlpPolicy", env, seed=0, n_real_steps=50, n_transition=1, n_policy=1, n_steps=8, n_dream_envs=2)
+    agent.learn(50)
+    dream = agent.dream_env
+    assert dream.observation_space == env.observation_space and dream.action_space == env.action_space
+    obs = dream.reset()
+    assert obs.dtype == np.float64 and obs.shape == (2, 4)
+    assert all(env.observation_space.contains(o) for o in obs)
+
+
+def test_dream_vec_env_is_one_batched_mean_step(trained_agent):
+    dream: DreamVecEnv = trained_agent.dream_env
+    obs = dream.reset()
+    actions = np.stack([dream.action_space.sample() for _ in range(dream.num_envs)])
+    next_obs, rewards, dones, infos = dream.step(actions)
+    obs_t, act_t = th.as_tensor(obs), th.as_tensor(actions).double()
+    low, high = trained_agent.dynamics.state_bounds()
+    expected = trained_agent.transition.predict_mean(obs_t, act_t).clamp(low, high)
+    assert (low >= th.as_tensor(dream.observation_space.low)).all() and (
+        high <= th.as_tensor(dream.observation_space.high)
+    ).all()
+    np.testing.assert_allclose(next_obs[~dones], expected.numpy()[~dones], rtol=1e-6)
+    # Pendulum's reward is a function of (s, a): the dream uses the registered one
+    expected_r = -(np.arctan2(obs[:, 1], obs[:, 0]) ** 2 + 0.1 * obs[:, 2] ** 2 + 0.001 * np.clip(actions[:, 0], -2, 2) ** 2)
+    np.testing.assert_allclose(rewards, expected_r, rtol=1e-5, atol=1e-6)
+    assert all("episode" not in info for info in infos)
+
+
+def test_dream_horizon_truncates_the_sb3_way(trained_agent):
+    dream: DreamVecEnv = trained_agent.dream_env
+    dream.reset()
+    for step in range(dream.max_episode_steps):
+        _, _, dones, infos = dream.step(np.zeros((dream.num_envs, 1), dtype=np.float32))
+        if step < dream.max_episode_steps - 1:
+            assert not dones.any()  # Pendulum never terminates
+    assert dones.all()
+    for info in infos:
+        assert info["TimeLimit.truncated"] is True
+        assert info["terminal_observation"].shape == (3,)
+    assert len(dream.episode_returns) >= dream.num_envs
+
+
+def test_dream_reset_is_reproducible(trained_agent):
+    env = trained_agent.make_dream_env()
+    first, _ = env.reset(seed=3)
+    second, _ = env.reset(seed=3)
+    np.testing.assert_array_equal(first, second)
+
+
+def test_dream_needs_real_data():
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, n_dream_envs=2)
+    with pytest.raises(RuntimeError, match="no start states"):
+        agent.dream_env.reset()
+
+
+@pytest.mark.parametrize("algo", [PPO, SAC])
+def test_other_algorithms_train_in_the_dream(trained_agent, algo):
+    env = trained_agent.make_dream_env(max_episode_steps=20)
+    kwargs = dict(n_steps=32, batch_size=16) if algo is PPO else dict(learning_starts=10, batch_size=16)
+    model = algo("MlpPolicy", env, policy_kwargs=dict(net_arch=[16]), seed=0, **kwargs).learn(64)
+    assert model.num_timesteps >= 64

@@ -1,0 +1,108 @@
+"""Each equation of the paper against a small hand-computed case."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from torch import nn
+
+from sb3_mi.data import steps_to_end
+from sb3_mi.dynamics.critic import Critic, gradient_penalty, hinge_loss, wasserstein_estimate
+from sb3_mi.dynamics.imitation import gae, ppo_objective, transition_loss
+from sb3_mi.dynamics.normalizer import RunningNormalizer
+from sb3_mi.dynamics.transition import GaussianTransition
+
+
+def test_hinge_loss_eq_hinge_wgan_kai():
+    # E_real[max(0, 1 - f)] + E_fake[max(0, 1 + f)] with f_real = [2, 0.5], f_fake = [-3, 0]
+    # real: max(0,-1)=0, max(0,0.5)=0.5 -> mean 0.25 ; fake: max(0,-2)=0, max(0,1)=1 -> mean 0.5
+    loss = hinge_loss(th.tensor([2.0, 0.5]), th.tensor([-3.0, 0.0]), delta=1.0)
+    assert loss.item() == pytest.approx(0.75)
+    # a margin of 2: real 0 + 1.5 -> 0.75 ; fake 0 + 2 -> 1.0
+    assert hinge_loss(th.tensor([2.0, 0.5]), th.tensor([-3.0, 0.0]), delta=2.0).item() == pytest.approx(1.75)
+
+
+def test_truncation_bounds_the_critic_objective():
+    # Eq. (trun-wgan): min(delta, f) + min(delta, -f) is at most 2 delta, the hinge loss at least 0
+    f_real, f_fake = th.tensor([100.0]), th.tensor([-100.0])
+    assert hinge_loss(f_real, f_fake, 1.0).item() == 0.0
+    assert (th.clamp(f_real, max=1.0) + th.clamp(-f_fake, max=1.0)).item() == 2.0
+
+
+def test_gradient_penalty_of_a_linear_critic():
+    # f(x) = w.x has gradient w everywhere: penalty = (||w|| - 1)^2 ; w = (3, 4) -> (5 - 1)^2 = 16
+    critic = Critic.__new__(Critic)
+    nn.Module.__init__(critic)
+    critic.net = nn.Linear(2, 1, bias=False)
+    with th.no_grad():
+        critic.net.weight.copy_(th.tensor([[3.0, 4.0]]))
+    penalty = gradient_penalty(critic, th.randn(8, 2), th.randn(8, 2))
+    assert penalty.item() == pytest.approx(16.0)
+
+
+def test_wasserstein_estimate():
+    assert wasserstein_estimate(th.tensor([1.0, 3.0]), th.tensor([-1.0, 0.0])).item() == pytest.approx(2.5)
+
+
+def test_gae_by_hand():
+    # one rollout of 3 steps, the last invalid; gamma = 0.5, lambda = 1
+    rewards = th.tensor([[1.0, 2.0, 9.0]])
+    values = th.tensor([[0.5, 1.0, 7.0]])
+    valid = th.tensor([[True, True, False]])
+    adv = gae(rewards, values, valid, gamma=0.5, gae_lambda=1.0)
+    # step 1 (last valid): delta = 2 - 1 = 1 -> A1 = 1 ; step 0: delta = 1 + 0.5*1 - 0.5 = 1 -> A0 = 1 + 0.5*1 = 1.5
+    assert adv.tolist() == [[1.5, 1.0, 0.0]]
+    # lambda = 0: A_t is the one-step TD error
+    assert gae(rewards, values, valid, gamma=0.5, gae_lambda=0.0).tolist() == [[1.0, 1.0, 0.0]]
+
+
+def test_ppo_objective_eq_obj_ppo():
+    # ratio r = exp(logp - old): [e^0.5, 1, e^-0.5] ; clip 0.2
+    log_prob = th.tensor([0.5, 0.0, -0.5])
+    old = th.zeros(3)
+    adv = th.tensor([1.0, 2.0, -1.0])
+    r = [math.exp(0.5), 1.0, math.exp(-0.5)]
+    expected = (min(r[0] * 1, 1.2 * 1) + 2.0 + min(r[2] * -1, 0.8 * -1)) / 3
+    assert ppo_objective(log_prob, old, adv, 0.2).item() == pytest.approx(expected)
+
+
+def test_transition_loss_eq_tloss():
+    assert transition_loss(th.tensor(0.3), th.tensor(0.2), eta=10.0).item() == pytest.approx(-0.3 + 2.0)
+
+
+def test_running_normalizer_matches_numpy():
+    data = np.random.default_rng(0).normal(3.0, 2.0, size=(1000, 3))
+    norm = RunningNormalizer(3)
+    for chunk in np.array_split(data, 7):
+        norm.update(th.as_tensor(chunk))
+    np.testing.assert_allclose(norm.mean.numpy(), data.mean(axis=0), rtol=1e-10)
+    np.testing.assert_allclose(norm.std.numpy(), data.std(axis=0), rtol=1e-10)
+    assert norm.count.item() == 1000
+
+
+def test_transition_predicts_normalised_delta():
+    env = gym.make("Pendulum-v1")
+    model = GaussianTransition(env.observation_space, env.action_space, net_arch=[8])
+    model.obs_normalizer.update(th.tensor([[0.0, 0.0, 0.0], [2.0, 4.0, 6.0]]))  # std = (1, 2, 3)
+    obs, next_obs = th.tensor([[1.0, 1.0, 1.0]]), th.tensor([[2.0, 3.0, 4.0]])
+    assert model.normalized_delta(obs, next_obs).tolist() == [[1.0, 1.0, 1.0]]
+    assert model.to_next_obs(obs, th.tensor([[1.0, 1.0, 1.0]])).tolist() == next_obs.tolist()
+    # the L2 term of Eq. (tloss) is the mean squared error of mu against that delta
+    mean, _ = model(obs, th.zeros(1, 1))
+    assert model.l2_loss(obs, th.zeros(1, 1), next_obs).item() == pytest.approx((mean - 1.0).pow(2).mean().item())
+
+
+def test_log_prob_is_gaussian():
+    env = gym.make("Pendulum-v1")
+    model = GaussianTransition(env.observation_space, env.action_space, net_arch=[8])
+    obs, act = th.zeros(1, 3), th.zeros(1, 1)
+    mean, log_std = model(obs, act)
+    delta = mean + log_std.exp()  # one std away in every dimension
+    expected = (-0.5 - log_std - 0.5 * math.log(2 * math.pi)).sum()
+    assert model.log_prob(obs, act, delta).item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_steps_to_end():
+    assert steps_to_end(np.array([False, False, True, False, True])).tolist() == [3, 2, 1, 2, 1]
