@@ -1,0 +1,112 @@
+# Model Imitation (sb3_mi.MIAgent) hyperparameters in rl-zoo3 format.
+#
+#   python -m sb3_mi.zoo train --algo mi --env Hopper-v5 -conf sb3_mi.zoo_hyperparams
+#
+# n_epochs (N), eta, n_transition, n_policy, horizon ("horizon for model update") and ent_coef ("entropy
+# regularization") are the paper's appendix table ("Hyperparameters", tab:hyper), one entry per column, on current
+# gymnasium ids. Everything not listed takes MIAgent's defaults (sigma_min=0.1 and sigma_max=0.3 are the paper's
+# fixed values; lambda_gp=10 its gradient-penalty weight). `n_timesteps` counts REAL env steps: the paper trains
+# for at most 140k steps, so the MuJoCo budgets are 100k and the small tasks get less.
+# No `normalize:` here: MI normalises states itself (paper, "Implementation Details"), and a VecNormalize in front
+# would rescale rewards and observations under the learned model while it is being fit.
+# Master copy: sb3_mi/zoo_hyperparams/ (the top-level zoo_hyperparams/ is a symlink to it).
+
+# Used by rl-zoo3 for any env id not listed below (the table's most common values)
+default:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  n_epochs: 1
+  eta: 10.0
+  n_transition: 100
+  n_policy: 20
+  horizon: 15
+  ent_coef: !!float 1e-5
+
+# Ant-v5 adds the 78 contact forces to the observation by default; the paper's benchmark (and Ant-v4, where the
+# rl-zoo3 TRPO/PPO settings were tuned) observe 27 dims without them: switched off here and in trpo.yml/ppo.yml
+Ant-v5:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  n_epochs: 5
+  eta: 15.0
+  n_transition: 200
+  n_policy: 20
+  horizon: 20
+  ent_coef: !!float 1e-5
+  env_kwargs:
+    include_cfrc_ext_in_observation: false
+
+InvertedPendulum-v5:
+  n_timesteps: !!float 2e4
+  policy: 'MlpPolicy'
+  n_epochs: 1
+  eta: 1.0
+  n_transition: 100
+  n_policy: 50
+  horizon: 15
+  ent_coef: !!float 1e-5
+
+Hopper-v5:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  n_epochs: 10
+  eta: 10.0
+  n_transition: 100
+  n_policy: 10
+  horizon: 10
+  ent_coef: !!float 1e-3
+
+# The paper's "Cartpole" column. Its benchmark (Langlois et al. 2019) uses a cart-pole with a continuous force on
+# the cart and a dense reward; gymnasium's CartPole-v1 has discrete actions, and InvertedPendulum-v5 (the MuJoCo
+# cart-pole) already has its own column. InvertedDoublePendulum-v5 is the remaining gymnasium cart-pole: same cart,
+# continuous 1-d force, dense reward, termination when the pole falls (it has two poles, so it is harder than the
+# benchmark's task, hence a larger budget than InvertedPendulum).
+InvertedDoublePendulum-v5:
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  n_epochs: 1
+  eta: 5.0
+  n_transition: 100
+  n_policy: 50
+  horizon: 15
+  ent_coef: !!float 1e-5
+
+Swimmer-v5:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  n_epochs: 2
+  eta: 10.0
+  n_transition: 50
+  n_policy: 20
+  horizon: 15
+  ent_coef: !!float 1e-7
+
+HalfCheetah-v5:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  n_epochs: 2
+  eta: 10.0
+  n_transition: 200
+  n_policy: 20
+  horizon: 20
+  ent_coef: !!float 1e-7
+
+Pendulum-v1:
+  n_timesteps: !!float 2e4
+  policy: 'MlpPolicy'
+  n_epochs: 5
+  eta: 15.0
+  n_transition: 100
+  n_policy: 10
+  horizon: 20
+  ent_coef: !!float 1e-5
+
+Reacher-v5:
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  n_epochs: 1
+  eta: 5.0
+  n_transition: 100
+  n_policy: 50
+  horizon: 15
+  ent_coef: !!float 1e-5
