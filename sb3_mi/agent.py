@@ -1,6 +1,8 @@
 """MIAgent: Model Imitation (Wu et al.) as a Stable-Baselines3 algorithm."""
 
 import copy
+import io
+import pathlib
 import sys
 import time
 import warnings
@@ -13,6 +15,7 @@ from sb3_contrib.trpo.policies import MlpPolicy
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import obs_as_tensor, safe_mean
 
@@ -72,6 +75,7 @@ class MIAgent(BaseAlgorithm):
     :param critic_learning_rate: Adam learning rate of the WGAN critic
     :param model_ppo_epochs: Gradient steps of the transition's PPO on one batch of synthetic rollouts
     :param model_clip_range: Clip range of the transition's PPO ratio
+    :param model_normalize_advantage: Standardise the advantages of the transition's PPO (see :class:`ModelImitation`)
     :param reward_fn: Batched reward r(s, a, s') -> (batch,); default: the registered function of the env, else learned
     :param termination_fn: Batched termination (s, a, s') -> (batch,) bool; default: registered, else learned
     :param transition_kwargs: Keywords of :class:`GaussianTransition` (net_arch, spectral_norm, ...)
@@ -127,6 +131,7 @@ class MIAgent(BaseAlgorithm):
         critic_learning_rate: float = 1e-4,
         model_ppo_epochs: int = 3,
         model_clip_range: float = 0.2,
+        model_normalize_advantage: bool = False,
         reward_fn: Any = None,
         termination_fn: Any = None,
         transition_kwargs: dict[str, Any] | None = None,
@@ -174,6 +179,7 @@ class MIAgent(BaseAlgorithm):
         self.n_dream_envs, self.dream_horizon, self.model_batch_size = n_dream_envs, dream_horizon, model_batch_size
         self.model_learning_rate, self.critic_learning_rate = model_learning_rate, critic_learning_rate
         self.model_ppo_epochs, self.model_clip_range = model_ppo_epochs, model_clip_range
+        self.model_normalize_advantage = model_normalize_advantage
         self.reward_fn, self.termination_fn = reward_fn, termination_fn
         self.transition_kwargs = transition_kwargs or {}
         self.critic_kwargs = critic_kwargs or {}
@@ -209,6 +215,7 @@ class MIAgent(BaseAlgorithm):
             critic_learning_rate=self.critic_learning_rate,
             clip_range=self.model_clip_range,
             n_ppo_epochs=self.model_ppo_epochs,
+            normalize_advantage=self.model_normalize_advantage,
         ).to(self.device)
         self.real_data = RealTransitions(self.buffer_size, self.device)
         self.dynamics = DreamDynamics(
@@ -414,6 +421,26 @@ class MIAgent(BaseAlgorithm):
         self.trpo.learn(total_timesteps=2**62, callback=loop, log_interval=None, reset_num_timesteps=False)  # type: ignore[arg-type]
         callback.on_training_end()
         return self
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """
+        Save the real transitions (they are not in the zip of ``save``, as SB3 leaves replay buffers out).
+
+        :param path: Path to the pickle file
+        """
+        save_to_pkl(path, self.real_data, self.verbose)
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """
+        Load real transitions saved by ``save_replay_buffer``; the dream starts its episodes from them.
+
+        :param path: Path to the pickle file
+        """
+        data = load_from_pkl(path, self.verbose)
+        if not isinstance(data, RealTransitions):
+            raise ValueError(f"{path} holds a {type(data).__name__}, not the RealTransitions of an MIAgent")
+        self.real_data = data
+        self.dynamics.start_states = data.all_obs
 
     def _excluded_save_params(self) -> list[str]:
         return [

@@ -114,7 +114,7 @@ class RealTransitions:
 
     def last(self, q: int) -> list[Generation]:
         """:return: The chunks of the last ``q`` generations (fewer if fewer are stored), oldest first"""
-        return self.generations[-q:]
+        return self.generations[-q:] if q > 0 else []
 
     def all_obs(self) -> th.Tensor:
         """:return: Every stored real state, shape (n, obs_dim): the start states of the dream env"""

@@ -114,6 +114,8 @@ class DreamVecEnv(VecEnv):
     :param seed: Seed of the start-state draws
     """
 
+    render_mode = None  # nothing to render: the dream has no simulator
+
     def __init__(
         self,
         dynamics: DreamDynamics,

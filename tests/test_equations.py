@@ -84,19 +84,19 @@ def test_running_normalizer_matches_numpy():
 
 def test_transition_predicts_normalised_delta():
     env = gym.make("Pendulum-v1")
-    model = GaussianTransition(env.observation_space, env.action_space, net_arch=[8])
+    model = GaussianTransition(env.observation_space, env.action_space, net_arch=[8]).eval()  # eval: a fixed spectral norm
     model.obs_normalizer.update(th.tensor([[0.0, 0.0, 0.0], [2.0, 4.0, 6.0]]))  # std = (1, 2, 3)
     obs, next_obs = th.tensor([[1.0, 1.0, 1.0]]), th.tensor([[2.0, 3.0, 4.0]])
     assert model.normalized_delta(obs, next_obs).tolist() == [[1.0, 1.0, 1.0]]
     assert model.to_next_obs(obs, th.tensor([[1.0, 1.0, 1.0]])).tolist() == next_obs.tolist()
-    # the L2 term of Eq. (tloss) is the mean squared error of mu against that delta
+    # the L2 term of Eq. (tloss) is the l2 distance of mu to that delta
     mean, _ = model(obs, th.zeros(1, 1))
-    assert model.l2_loss(obs, th.zeros(1, 1), next_obs).item() == pytest.approx((mean - 1.0).pow(2).mean().item())
+    assert model.l2_loss(obs, th.zeros(1, 1), next_obs).item() == pytest.approx((mean - 1.0).pow(2).sum().sqrt().item())
 
 
 def test_log_prob_is_gaussian():
     env = gym.make("Pendulum-v1")
-    model = GaussianTransition(env.observation_space, env.action_space, net_arch=[8])
+    model = GaussianTransition(env.observation_space, env.action_space, net_arch=[8]).eval()  # eval: a fixed spectral norm
     obs, act = th.zeros(1, 3), th.zeros(1, 1)
     mean, log_std = model(obs, act)
     delta = mean + log_std.exp()  # one std away in every dimension

@@ -151,6 +151,9 @@ class ModelImitation(nn.Module):
     :param gamma: Discount of the pseudo-reward
     :param gae_lambda: GAE lambda of the pseudo-reward
     :param n_ppo_epochs: Gradient steps on one batch of synthetic rollouts (the clipped ratio keeps them close)
+    :param normalize_advantage: Standardise the advantages. Off by default: unnormalised, the PPO gradient is as large as
+        the critic's verdicts differ, so an undecided critic barely moves the model (normalised, it always pushes at full
+        strength, and early critic noise outweighs the L2 term)
     :param value_net_arch: Hidden sizes of the value network
     """
 
@@ -171,13 +174,14 @@ class ModelImitation(nn.Module):
         gamma: float = 0.99,
         gae_lambda: float = 0.95,
         n_ppo_epochs: int = 3,
+        normalize_advantage: bool = False,
         value_net_arch: Sequence[int] = (64, 64),
     ) -> None:
         super().__init__()
         self.transition, self.critic, self.termination_fn = transition, critic, termination_fn
         self.horizon, self.batch_size, self.eta, self.delta, self.lambda_gp = horizon, batch_size, eta, delta, lambda_gp
         self.model_loss, self.clip_range, self.gamma, self.gae_lambda = model_loss, clip_range, gamma, gae_lambda
-        self.n_ppo_epochs = n_ppo_epochs
+        self.n_ppo_epochs, self.normalize_advantage = n_ppo_epochs, normalize_advantage
         self.value_net = mlp(transition.obs_dim + transition.act_dim + 1, 1, value_net_arch, nn.Tanh, spectral_norm=False)
         self.transition_optimizer = th.optim.Adam(transition.parameters(), lr=learning_rate)
         self.critic_optimizer = th.optim.Adam(critic.parameters(), lr=critic_learning_rate, betas=(0.5, 0.9))
@@ -190,14 +194,14 @@ class ModelImitation(nn.Module):
         time = (th.arange(horizon, device=inputs.device, dtype=inputs.dtype) / horizon).repeat(batch)[:, None]
         return self.value_net(th.cat([inputs, time], dim=-1)).view(batch, horizon)
 
-    def sample(self, data: RealTransitions, policies: Sequence[BasePolicy]) -> tuple[Segments, Segments]:
+    def sample(self, data: RealTransitions, policies: Sequence[BasePolicy]) -> tuple[Segments, Segments | None]:
         """
         Real segments from the last q generations D_{i-q+1..i} and, from the same start states, synthetic rollouts
         of the policy pi_j that collected each D_j: samples of the mixtures rho^{pi^(q)} of Eq. (hinge-wgan-kai).
 
         :param data: The real transitions
         :param policies: The queued policies, oldest first, one per generation in ``data.last(len(policies))``
-        :return: Real and synthetic segments, concatenated over the queue
+        :return: Real and synthetic segments, concatenated over the queue (no synthetic ones for the L2 ablation)
         """
         chunks = data.last(len(policies))
         policies = policies[-len(chunks) :]
@@ -207,11 +211,12 @@ class ModelImitation(nn.Module):
         for chunk, policy in zip(chunks, policies, strict=True):
             starts, lengths = data.sample_segments(chunk, self.batch_size, self.horizon)
             real.append(real_segments(chunk, starts, lengths, self.horizon))
-            fake.append(
-                synthetic_rollouts(
-                    self.transition, policy, chunk.obs[starts], lengths, self.horizon, self.termination_fn, low, high
+            if self.model_loss == "wgan":
+                fake.append(
+                    synthetic_rollouts(
+                        self.transition, policy, chunk.obs[starts], lengths, self.horizon, self.termination_fn, low, high
+                    )
                 )
-            )
 
         def cat(parts: list[Segments]) -> Segments:
             fields = ("obs", "actions", "next_obs", "valid", "deltas")
@@ -220,7 +225,7 @@ class ModelImitation(nn.Module):
             }
             return Segments(**joined)
 
-        return cat(real), cat(fake)
+        return cat(real), cat(fake) if fake else None
 
     def critic_step(self, real: th.Tensor, fake: th.Tensor) -> dict[str, float]:
         """
@@ -247,7 +252,9 @@ class ModelImitation(nn.Module):
             "w1_estimate": wasserstein_estimate(f_real, f_fake).item(),
         }
 
-    def transition_step(self, fake: Segments, real_obs: th.Tensor, real_actions: th.Tensor, real_next: th.Tensor) -> dict:
+    def transition_step(
+        self, fake: Segments | None, real_obs: th.Tensor, real_actions: th.Tensor, real_next: th.Tensor
+    ) -> dict:
         """
         Update the transition by Eq. (tloss): PPO on the critic's (untruncated) pseudo-reward f over the synthetic
         rollouts, plus eta times the L2 loss on the real triples. With ``model_loss="l2"`` only the L2 term is used.
@@ -265,6 +272,7 @@ class ModelImitation(nn.Module):
             loss.backward()
             self.transition_optimizer.step()
             return {"l2_loss": loss.item()}
+        assert fake is not None, "model_loss='wgan' needs synthetic rollouts"
         valid = fake.valid
         flat = lambda x: x.flatten(0, 1)[valid.flatten()]  # noqa: E731
         obs, actions, deltas = flat(fake.obs), flat(fake.actions), flat(fake.deltas)
@@ -275,7 +283,8 @@ class ModelImitation(nn.Module):
             advantages_all = gae(rewards, values, valid, self.gamma, self.gae_lambda)
             returns = (advantages_all + values)[valid]
             advantages = advantages_all[valid]
-            advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+            if self.normalize_advantage:
+                advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
             old_log_prob = self.transition.log_prob(obs, actions, deltas)
         for _ in range(self.n_ppo_epochs):
             log_prob = self.transition.log_prob(obs, actions, deltas)
@@ -314,12 +323,12 @@ class ModelImitation(nn.Module):
         real, fake = self.sample(data, policies)
         real_obs, real_actions, real_next = (x[real.valid] for x in (real.obs, real.actions, real.next_obs))
         stats: dict[str, float] = {}
-        if self.model_loss == "wgan":
+        if fake is not None:
             real_features = Critic.features(self.transition, real_obs, real_actions, real_next)
             fake_features = Critic.features(self.transition, *(x[fake.valid] for x in (fake.obs, fake.actions, fake.next_obs)))
             stats.update(self.critic_step(real_features, fake_features))
+            stats["synthetic_steps"] = float(fake.valid.sum().item())
         stats.update(self.transition_step(fake, real_obs, real_actions, real_next))
-        stats["synthetic_steps"] = float(fake.valid.sum().item())
         return stats
 
 

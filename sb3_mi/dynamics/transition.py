@@ -45,6 +45,8 @@ class GaussianTransition(nn.Module):
     :param activation_fn: Activation function
     :param spectral_norm: Spectral normalisation of the hidden layers (on in the paper)
     :param log_std_bounds: The log-std of the normalised delta is squashed into this interval
+    :param log_std_init: Initial log-std of the normalised delta. It sets the scale of the PPO term's gradient
+        (d log T / d mu = noise / sigma): a tiny initial sigma lets the untrained critic's noise swamp the L2 term
     """
 
     def __init__(
@@ -54,7 +56,8 @@ class GaussianTransition(nn.Module):
         net_arch: Sequence[int] = (200, 200),
         activation_fn: type[nn.Module] = nn.ReLU,
         spectral_norm: bool = True,
-        log_std_bounds: tuple[float, float] = (-10.0, 1.0),
+        log_std_bounds: tuple[float, float] = (-6.0, 0.5),
+        log_std_init: float = -1.5,
     ) -> None:
         super().__init__()
         self.obs_dim = int(np.prod(observation_space.shape))
@@ -65,6 +68,13 @@ class GaussianTransition(nn.Module):
         self.register_buffer("action_half_range", (high - low) / 2)
         self.log_std_bounds = log_std_bounds
         self.net = mlp(self.obs_dim + self.act_dim, 2 * self.obs_dim, net_arch, activation_fn, spectral_norm)
+        low, high = log_std_bounds
+        if not low < log_std_init < high:
+            raise ValueError(f"log_std_init={log_std_init} must lie inside log_std_bounds={log_std_bounds}")
+        output = self.net[-1]
+        assert isinstance(output, nn.Linear)
+        with th.no_grad():  # start the squashed log-std at log_std_init
+            output.bias[self.obs_dim :] = float(np.arctanh(2 * (log_std_init - low) / (high - low) - 1))
 
     def inputs(self, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
         """:return: The network input: normalised state and action scaled to [-1, 1], as float32"""
@@ -120,8 +130,10 @@ class GaussianTransition(nn.Module):
 
     def l2_loss(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
         """
-        The L2 term L_l2 of Eq. (tloss): squared distance between mu_phi(s, a) and the real next state,
-        in normalised delta units, averaged over the batch and the state dimensions.
+        The L2 term L_l2 of Eq. (tloss): the l2 distance ||mu_phi(s, a) - (s' - s) / sigma_n||_2 between the mean and
+        the real next state, in normalised delta units, averaged over the batch. As in SLBO, whose code MI builds on,
+        it is the norm, not its square: each sample pulls with unit strength however small its error, so the L2 term
+        keeps its weight against the PPO term as the model gets good.
 
         :param obs: Real states
         :param action: Real actions
@@ -129,4 +141,4 @@ class GaussianTransition(nn.Module):
         :return: Scalar loss
         """
         mean, _ = self(obs, action)
-        return (mean - self.normalized_delta(obs, next_obs)).pow(2).mean()
+        return (mean - self.normalized_delta(obs, next_obs)).norm(dim=-1).mean()

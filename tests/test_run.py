@@ -1,0 +1,152 @@
+"""MIAgent end to end on real gymnasium envs, with tiny networks and budgets (cf. sb3-contrib's tests/test_run.py)."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_mi import MIAgent
+
+
+class CountRealSteps(BaseCallback):
+    """Counts the steps the user's callbacks are called on and remembers which model they saw."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.steps = 0
+        self.rollouts = 0
+
+    def _on_rollout_start(self) -> None:
+        self.rollouts += 1
+
+    def _on_step(self) -> bool:
+        self.steps += self.training_env.num_envs
+        assert isinstance(self.model, MIAgent)
+        assert self.locals["new_obs"].shape == (self.training_env.num_envs, *self.model.observation_space.shape)
+        return True
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "InvertedPendulum-v5"])
+@pytest.mark.parametrize("model_loss", ["wgan", "l2"])
+def test_learn_counts_real_steps_only(tiny, env_id, model_loss):
+    counter = CountRealSteps()
+    agent = MIAgent("MlpPolicy", env_id, model_loss=model_loss, seed=0, **tiny)
+    agent.learn(600, callback=counter)
+    assert agent.num_timesteps == 600
+    assert counter.steps == 600 and counter.rollouts == 3  # one real collection per generation
+    assert agent.generation == 3 and len(agent.real_data) == 600
+    assert len(agent.policy_queue) == agent.n_queue == 2
+    # the inner TRPO counted the dream steps: n_policy iterations of n_steps * n_dream_envs per generation
+    assert agent.trpo.num_timesteps >= 3 * tiny["n_policy"] * tiny["n_steps"] * tiny["n_dream_envs"]
+    action, _ = agent.predict(agent.observation_space.sample(), deterministic=True)
+    assert agent.action_space.contains(action)
+
+
+def test_multiple_real_envs(tiny):
+    env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
+    agent = MIAgent("MlpPolicy", env, seed=0, **tiny).learn(400)
+    assert agent.num_timesteps == 400
+    chunk = agent.real_data.generations[0]
+    # each env's 100 steps are contiguous, and a segment never crosses from one env to the next
+    assert chunk.steps_to_end[99].item() == 1 and chunk.steps_to_end[0].item() == 100
+
+
+def test_terminal_observation_is_stored(tiny):
+    # InvertedPendulum episodes of a random policy end within tens of steps: D_i must hold the true last state
+    agent = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=0, **tiny).learn(200)
+    chunk = agent.real_data.generations[0]
+    ends = th.nonzero(chunk.terminated).flatten()
+    assert len(ends) > 0
+    assert (chunk.next_obs[ends, 1].abs() > 0.2).all()  # the pole angle that ended the episode
+    assert (chunk.steps_to_end[ends] == 1).all()
+
+
+def test_policy_std_is_clipped(tiny):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, sigma_min=0.1, sigma_max=0.2, **tiny)
+    std = th.exp(agent.policy.log_std)
+    assert th.allclose(std, th.tensor(0.2 * 2.0))  # SB3 starts at std 1; Pendulum's action half-range is 2
+    agent.learn(200)
+    std = th.exp(agent.policy.log_std)
+    assert ((std >= 0.1 * 2.0 - 1e-6) & (std <= 0.2 * 2.0 + 1e-6)).all()
+
+
+def test_user_callbacks_run_on_real_steps(tiny, tmp_path):
+    eval_env = gym.make("Pendulum-v1")
+    eval_cb = EvalCallback(eval_env, eval_freq=200, n_eval_episodes=1, log_path=str(tmp_path), warn=False)
+    ckpt_cb = CheckpointCallback(save_freq=200, save_path=str(tmp_path), name_prefix="mi")
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny).learn(400, callback=[eval_cb, ckpt_cb])
+    assert len(np.load(tmp_path / "evaluations.npz")["timesteps"]) == 2
+    assert sorted(p.name for p in tmp_path.glob("mi_*_steps.zip")) == ["mi_200_steps.zip", "mi_400_steps.zip"]
+    assert MIAgent.load(tmp_path / "mi_200_steps.zip").num_timesteps == 200
+    assert agent.num_timesteps == 400
+
+
+def test_callback_can_stop_training(tiny):
+    class StopAt(BaseCallback):
+        def _on_step(self) -> bool:
+            return self.model.num_timesteps < 300
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny).learn(2000, callback=StopAt())
+    assert agent.num_timesteps == 300
+
+
+def test_progress_bar_and_tensorboard(tiny, tmp_path):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, tensorboard_log=str(tmp_path), **tiny)
+    agent.learn(400, progress_bar=True)
+    events = list(tmp_path.rglob("events.out.tfevents.*"))
+    assert len(events) == 1
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(events[0].parent))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for tag in ("mi/critic_loss", "mi/w1_estimate", "mi/l2_loss", "mi/ratio_mean", "mi/pseudo_reward", "dream/ep_rew_mean"):
+        assert tag in tags, tag
+    assert "rollout/ep_rew_mean" in tags and "train/kl_divergence_loss" in tags
+    # logs are indexed by REAL steps
+    assert [event.step for event in acc.Scalars("mi/generation")] == [200, 400]
+
+
+def test_learned_reward_for_an_unknown_env(tiny):
+    class Drift(gym.Env):
+        """A point that drifts by the action; reward -|x|; no registered functions."""
+
+        observation_space = gym.spaces.Box(-10, 10, (1,), np.float32)
+        action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            super().reset(seed=seed)
+            self.x = self.np_random.uniform(-1, 1, (1,)).astype(np.float32)
+            self.t = 0
+            return self.x.copy(), {}
+
+        def step(self, action):
+            self.x = np.clip(self.x + 0.1 * action, -10, 10).astype(np.float32)
+            self.t += 1
+            return self.x.copy(), float(-abs(self.x[0])), False, self.t >= 50, {}
+
+    with pytest.warns(UserWarning, match="learned reward and a learned termination"):
+        agent = MIAgent("MlpPolicy", Drift(), seed=0, **tiny)
+    agent.learn(400)
+    assert agent.learned_fns is not None and not bool(agent.learned_fns.has_terminations)
+    chunk = agent.real_data.generations[-1]
+    predicted = agent.learned_fns.reward_fn(chunk.obs, chunk.actions, chunk.next_obs)
+    assert predicted.shape == chunk.rewards.shape
+    assert not agent.learned_fns.termination_fn(chunk.obs, chunk.actions, chunk.next_obs).any()
+
+
+def test_user_reward_and_termination_fns(tiny):
+    calls = []
+
+    def reward_fn(obs, action, next_obs):
+        calls.append(obs.shape[0])
+        return -next_obs[:, 2].abs()
+
+    def termination_fn(obs, action, next_obs):
+        return th.zeros(obs.shape[0], dtype=th.bool)
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", reward_fn=reward_fn, termination_fn=termination_fn, seed=0, **tiny)
+    agent.learn(200)
+    assert agent.learned_fns is None and calls and set(calls) == {tiny["n_dream_envs"]}

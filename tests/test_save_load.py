@@ -1,0 +1,47 @@
+"""save / load / resume of everything MIAgent learns (cf. sb3-contrib's tests/test_save_load.py)."""
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_mi import MIAgent
+
+
+def test_save_load_round_trip(tiny, tmp_path):
+    agent = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=0, **tiny).learn(400)
+    agent.save(tmp_path / "mi.zip")
+    loaded = MIAgent.load(tmp_path / "mi.zip")
+    obs = np.stack([agent.observation_space.sample() for _ in range(32)])
+    np.testing.assert_array_equal(agent.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    # identical dream transitions, normaliser, critic, queue and counters
+    obs_t, act_t = th.as_tensor(obs), th.as_tensor(np.stack([agent.action_space.sample() for _ in range(32)]))
+    th.testing.assert_close(agent.transition.predict_mean(obs_t, act_t), loaded.transition.predict_mean(obs_t, act_t))
+    th.testing.assert_close(agent.transition.obs_normalizer.std, loaded.transition.obs_normalizer.std)
+    features = th.randn(8, agent.critic.in_dim)
+    th.testing.assert_close(agent.critic(features), loaded.critic(features))
+    assert len(loaded.policy_queue) == 2
+    for saved, restored in zip(agent.policy_queue, loaded.policy_queue, strict=True):
+        for key in saved:
+            th.testing.assert_close(saved[key], restored[key])
+    assert (loaded.num_timesteps, loaded.generation, loaded.env_id) == (400, 2, "InvertedPendulum-v5")
+    assert loaded.imitation.transition_optimizer.state_dict()["state"]  # Adam moments came back too
+
+
+def test_resume_continues(tiny, tmp_path):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny).learn(400)
+    agent.save(tmp_path / "mi.zip")
+    agent.save_replay_buffer(tmp_path / "real.pkl")
+    loaded = MIAgent.load(tmp_path / "mi.zip", env=gym.make("Pendulum-v1"))
+    loaded.load_replay_buffer(tmp_path / "real.pkl")
+    assert len(loaded.real_data) == 400
+    loaded.learn(200, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 600 and loaded.generation == 3
+    assert len(loaded.real_data) == 600 and [g.index for g in loaded.real_data.generations] == [0, 1, 2]
+    assert loaded.transition.obs_normalizer.count.item() == 2 * 600  # states and next states of every real step
+
+
+def test_buffer_size_caps_real_data(tiny):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, buffer_size=300, **tiny).learn(600)
+    assert len(agent.real_data) == 300
+    assert [g.index for g in agent.real_data.generations] == [1, 2]
+    assert len(agent.real_data.generations[0]) == 100  # the oldest chunk lost its oldest half

@@ -1,0 +1,56 @@
+"""Clear errors at construction time for what MIAgent cannot do."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_mi import MIAgent
+
+
+@pytest.mark.parametrize(
+    ("env_id", "match"), [("CartPole-v1", "continuous \\(Box\\) action spaces"), ("Acrobot-v1", "continuous")]
+)
+def test_discrete_actions_are_refused(env_id, match):
+    with pytest.raises(ValueError, match=match):
+        MIAgent("MlpPolicy", env_id)
+
+
+def test_non_flat_observations_are_refused():
+    class ImageEnv(gym.Env):
+        observation_space = gym.spaces.Box(0, 255, (8, 8, 3), np.uint8)
+        action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return self.observation_space.sample(), {}
+
+        def step(self, action):
+            return self.observation_space.sample(), 0.0, False, False, {}
+
+    with pytest.raises(ValueError, match="flat Box observation"):
+        MIAgent("MlpPolicy", ImageEnv())
+
+
+def test_vec_normalize_obs_is_refused():
+    env = VecNormalize(make_vec_env("Pendulum-v1"), norm_obs=True)
+    with pytest.raises(ValueError, match="norm_obs=False"):
+        MIAgent("MlpPolicy", env)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(n_queue=0), "n_queue must be an integer >= 1"),
+        (dict(sigma_min=0.5, sigma_max=0.3), "sigma_min <= sigma_max"),
+        (dict(horizon=0), "horizon must be"),
+        (dict(n_epochs=0), "n_epochs must be"),
+        (dict(n_policy=0), "n_policy must be"),
+        (dict(model_loss="mse"), "model_loss must be 'wgan'"),
+        (dict(eta=-1.0), "eta must be >= 0"),
+        (dict(reward_fn=3), "reward_fn must be a callable"),
+    ],
+)
+def test_inconsistent_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        MIAgent("MlpPolicy", "Pendulum-v1", **kwargs)
