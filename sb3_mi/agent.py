@@ -13,11 +13,10 @@ import numpy as np
 import torch as th
 from sb3_contrib.trpo.policies import MlpPolicy
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import obs_as_tensor, safe_mean
+from stable_baselines3.common.utils import safe_mean
 
 from sb3_mi.callback import ModelImitationCallback
 from sb3_mi.data import RealTransitions
@@ -76,6 +75,7 @@ class MIAgent(BaseAlgorithm):
     :param model_ppo_epochs: Gradient steps of the transition's PPO on one batch of synthetic rollouts
     :param model_clip_range: Clip range of the transition's PPO ratio
     :param model_normalize_advantage: Standardise the advantages of the transition's PPO (see :class:`ModelImitation`)
+    :param model_max_grad_norm: Gradient-norm clip of the transition's updates (None: off)
     :param reward_fn: Batched reward r(s, a, s') -> (batch,); default: the registered function of the env, else learned
     :param termination_fn: Batched termination (s, a, s') -> (batch,) bool; default: registered, else learned
     :param transition_kwargs: Keywords of :class:`GaussianTransition` (net_arch, spectral_norm, ...)
@@ -126,12 +126,13 @@ class MIAgent(BaseAlgorithm):
         model_loss: str = "wgan",
         n_dream_envs: int = 16,
         dream_horizon: int = 200,
-        model_batch_size: int = 64,
+        model_batch_size: int = 256,
         model_learning_rate: float = 3e-4,
         critic_learning_rate: float = 1e-4,
         model_ppo_epochs: int = 3,
         model_clip_range: float = 0.2,
         model_normalize_advantage: bool = False,
+        model_max_grad_norm: float | None = 0.5,
         reward_fn: Any = None,
         termination_fn: Any = None,
         transition_kwargs: dict[str, Any] | None = None,
@@ -179,7 +180,7 @@ class MIAgent(BaseAlgorithm):
         self.n_dream_envs, self.dream_horizon, self.model_batch_size = n_dream_envs, dream_horizon, model_batch_size
         self.model_learning_rate, self.critic_learning_rate = model_learning_rate, critic_learning_rate
         self.model_ppo_epochs, self.model_clip_range = model_ppo_epochs, model_clip_range
-        self.model_normalize_advantage = model_normalize_advantage
+        self.model_normalize_advantage, self.model_max_grad_norm = model_normalize_advantage, model_max_grad_norm
         self.reward_fn, self.termination_fn = reward_fn, termination_fn
         self.transition_kwargs = transition_kwargs or {}
         self.critic_kwargs = critic_kwargs or {}
@@ -216,6 +217,7 @@ class MIAgent(BaseAlgorithm):
             clip_range=self.model_clip_range,
             n_ppo_epochs=self.model_ppo_epochs,
             normalize_advantage=self.model_normalize_advantage,
+            max_grad_norm=self.model_max_grad_norm,
         ).to(self.device)
         self.real_data = RealTransitions(self.buffer_size, self.device)
         self.dynamics = DreamDynamics(
@@ -263,53 +265,6 @@ class MIAgent(BaseAlgorithm):
             reward_fn = reward_fn or self.learned_fns.reward_fn
             termination_fn = termination_fn or self.learned_fns.termination_fn
         return reward_fn, termination_fn
-
-    def collect_real(self, callback: BaseCallback, n_steps: int) -> bool:
-        """
-        Algorithm 1, line 4: act with the current policy in the real env for ``n_steps`` steps (rounded up to a multiple
-        of the number of envs), store D_i with the true last observations of finished episodes, update the normaliser.
-
-        :param callback: The user's callbacks, called after every real vector step
-        :param n_steps: Number of real steps to collect
-        :return: False if a callback asked to stop training
-        """
-        assert self.env is not None and self._last_obs is not None, "No real env: call set_env() before learn()"
-        start, env, n_envs = time.perf_counter(), self.env, self.env.num_envs
-        n_iters = -(-n_steps // n_envs)
-        record: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "actions", "rewards", "next", "terminated", "truncated")}
-        self.policy.set_training_mode(False)
-        callback.on_rollout_start()
-        continue_training = True
-        for step in range(n_iters):
-            with th.no_grad():
-                actions, _, _ = self.policy(obs_as_tensor(self._last_obs, self.device))  # type: ignore[arg-type]
-            clipped_actions = np.clip(actions.cpu().numpy(), self.action_space.low, self.action_space.high)
-            new_obs, rewards, dones, infos = env.step(clipped_actions)
-            self.num_timesteps += n_envs
-            next_obs = np.array(new_obs, copy=True)
-            truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=bool)
-            for i in np.flatnonzero(dones):
-                next_obs[i] = infos[i]["terminal_observation"]
-            if not np.all(np.isfinite(next_obs)) or not np.all(np.isfinite(rewards)):
-                raise ValueError(
-                    f"The real env returned a non-finite observation or reward at generation {self.generation}, "
-                    f"step {step} of its collection ({self.num_timesteps} real steps in all). MIAgent cannot learn a "
-                    "model from NaN/inf states: check the env, or wrap it to end the episode on such states."
-                )
-            values = (self._last_obs, clipped_actions, rewards, next_obs, dones & ~truncated, truncated)
-            for key, value in zip(record, values, strict=True):
-                record[key].append(np.array(value, copy=True))
-            callback.update_locals(locals())
-            self._update_info_buffer(infos, dones)
-            self._last_obs, self._last_episode_starts = new_obs, dones
-            if not callback.on_step():
-                continue_training = False
-                break
-        callback.on_rollout_end()
-        chunk = self.real_data.add(self.generation, *(np.stack(record[key]) for key in record))
-        self.transition.obs_normalizer.update(th.cat([chunk.obs, chunk.next_obs]))
-        self._timings["real_collection"] += time.perf_counter() - start
-        return continue_training
 
     def push_policy(self) -> None:
         """Algorithm 1, line 5: push a frozen copy of pi_theta into the queue Q_pi (the oldest drops out past q)."""

@@ -4,6 +4,8 @@ from typing import TYPE_CHECKING
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_mi.real import collect_real
+
 if TYPE_CHECKING:
     from sb3_mi.agent import MIAgent
 
@@ -51,7 +53,7 @@ class ModelImitationCallback(BaseCallback):
                     self.continue_training = False
                     return
                 n_steps = min(agent.n_real_steps, self.total_timesteps - agent.num_timesteps)
-                if not agent.collect_real(self.user_callback, n_steps):  # line 4; False: a user callback stopped it
+                if not collect_real(agent, self.user_callback, n_steps):  # line 4; False: a user callback stopped it
                     agent.dump_logs()
                     self.continue_training = False
                     return

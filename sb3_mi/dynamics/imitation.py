@@ -154,6 +154,9 @@ class ModelImitation(nn.Module):
     :param normalize_advantage: Standardise the advantages. Off by default: unnormalised, the PPO gradient is as large as
         the critic's verdicts differ, so an undecided critic barely moves the model (normalised, it always pushes at full
         strength, and early critic noise outweighs the L2 term)
+    :param max_grad_norm: Clip the gradient norm of each transition step (as SB3's PPO does); None: no clipping.
+        The score-function gradient of the PPO term grows as 1 / sigma while the critic teaches the model to shrink
+        its noise: the clip keeps one noisy batch from undoing what the L2 term fitted
     :param value_net_arch: Hidden sizes of the value network
     """
 
@@ -163,7 +166,7 @@ class ModelImitation(nn.Module):
         critic: Critic,
         termination_fn: TerminationFn,
         horizon: int = 20,
-        batch_size: int = 64,
+        batch_size: int = 256,
         eta: float = 10.0,
         delta: float = 1.0,
         lambda_gp: float = 10.0,
@@ -175,13 +178,14 @@ class ModelImitation(nn.Module):
         gae_lambda: float = 0.95,
         n_ppo_epochs: int = 3,
         normalize_advantage: bool = False,
+        max_grad_norm: float | None = 0.5,
         value_net_arch: Sequence[int] = (64, 64),
     ) -> None:
         super().__init__()
         self.transition, self.critic, self.termination_fn = transition, critic, termination_fn
         self.horizon, self.batch_size, self.eta, self.delta, self.lambda_gp = horizon, batch_size, eta, delta, lambda_gp
         self.model_loss, self.clip_range, self.gamma, self.gae_lambda = model_loss, clip_range, gamma, gae_lambda
-        self.n_ppo_epochs, self.normalize_advantage = n_ppo_epochs, normalize_advantage
+        self.n_ppo_epochs, self.normalize_advantage, self.max_grad_norm = n_ppo_epochs, normalize_advantage, max_grad_norm
         self.value_net = mlp(transition.obs_dim + transition.act_dim + 1, 1, value_net_arch, nn.Tanh, spectral_norm=False)
         self.transition_optimizer = th.optim.Adam(transition.parameters(), lr=learning_rate)
         self.critic_optimizer = th.optim.Adam(critic.parameters(), lr=critic_learning_rate, betas=(0.5, 0.9))
@@ -252,6 +256,13 @@ class ModelImitation(nn.Module):
             "w1_estimate": wasserstein_estimate(f_real, f_fake).item(),
         }
 
+    def _step_transition(self, loss: th.Tensor) -> None:
+        self.transition_optimizer.zero_grad()
+        loss.backward()
+        if self.max_grad_norm is not None:
+            nn.utils.clip_grad_norm_(self.transition.parameters(), self.max_grad_norm)
+        self.transition_optimizer.step()
+
     def transition_step(
         self, fake: Segments | None, real_obs: th.Tensor, real_actions: th.Tensor, real_next: th.Tensor
     ) -> dict:
@@ -268,9 +279,7 @@ class ModelImitation(nn.Module):
         stats: dict[str, float] = {}
         if self.model_loss == "l2":
             loss = self.transition.l2_loss(real_obs, real_actions, real_next)
-            self.transition_optimizer.zero_grad()
-            loss.backward()
-            self.transition_optimizer.step()
+            self._step_transition(loss)
             return {"l2_loss": loss.item()}
         assert fake is not None, "model_loss='wgan' needs synthetic rollouts"
         valid = fake.valid
@@ -291,9 +300,7 @@ class ModelImitation(nn.Module):
             ppo = ppo_objective(log_prob, old_log_prob, advantages, self.clip_range)
             l2 = self.transition.l2_loss(real_obs, real_actions, real_next)
             loss = transition_loss(ppo, l2, self.eta)
-            self.transition_optimizer.zero_grad()
-            loss.backward()
-            self.transition_optimizer.step()
+            self._step_transition(loss)
         value_loss = (self.values(fake)[valid] - returns).pow(2).mean()
         self.value_optimizer.zero_grad()
         value_loss.backward()

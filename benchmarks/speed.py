@@ -1,0 +1,88 @@
+"""
+Where the time of an MI run goes, and how fast the dream env steps.
+
+    python benchmarks/speed.py --env HalfCheetah-v5 --timesteps 5000
+
+Prints (and appends to benchmarks/results/speed.jsonl) the real steps per second of a whole MI run with its split into
+real collection, model imitation and TRPO in the dream; the dream-env steps per second of DreamVecEnv at 1, 16 and 256
+envs against the real env's raw steps per second; and the peak resident memory of the process.
+"""
+
+import argparse
+import json
+import platform
+import resource
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_mi import MIAgent
+
+
+def real_env_steps_per_second(env_id: str, n_steps: int = 5000) -> float:
+    """:return: Raw steps per second of the real env under random actions"""
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    actions = [env.action_space.sample() for _ in range(n_steps)]
+    start = time.perf_counter()
+    for action in actions:
+        _, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            env.reset()
+    return n_steps / (time.perf_counter() - start)
+
+
+def dream_steps_per_second(agent: MIAgent, n_envs: int, seconds: float = 2.0) -> float:
+    """:return: Transitions per second of a DreamVecEnv with ``n_envs`` envs over the agent's learned model"""
+    from sb3_mi.dream import DreamVecEnv
+
+    dream = DreamVecEnv(agent.dynamics, n_envs, agent.observation_space, agent.action_space, agent.dream_horizon, seed=0)
+    dream.reset()
+    actions = np.stack([agent.action_space.sample() for _ in range(n_envs)])
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        dream.step(actions)
+        steps += n_envs
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="HalfCheetah-v5", help="gymnasium env id")
+    parser.add_argument("--timesteps", type=int, default=5000, help="real steps of the timed MI run")
+    parser.add_argument("--hyperparams", nargs="*", default=[], help="MIAgent keywords, key=value (python literals)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--out", default="benchmarks/results/speed.jsonl", help="JSON lines file to append to")
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+    kwargs = {key: eval(value) for key, value in (item.split("=", 1) for item in args.hyperparams)}
+    agent = MIAgent("MlpPolicy", args.env, seed=0, **kwargs)
+    start = time.perf_counter()
+    agent.learn(args.timesteps)
+    wall = time.perf_counter() - start
+    real_s, model_s = agent._timings["real_collection"], agent._timings["model_imitation"]
+    row = {
+        "env": args.env,
+        "real_steps": agent.num_timesteps,
+        "dream_steps": agent.trpo.num_timesteps,
+        "wall_s": round(wall, 1),
+        "real_steps_per_s": round(agent.num_timesteps / wall, 1),
+        "split_s": {"real_collection": round(real_s, 1), "model_imitation": round(model_s, 1)},
+        "real_env_raw_steps_per_s": round(real_env_steps_per_second(args.env)),
+        "dream_steps_per_s": {n: round(dream_steps_per_second(agent, n)) for n in (1, 16, 256)},
+        "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),
+        "hyperparams": kwargs,
+        "machine": f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch thread(s)",
+    }
+    row["split_s"]["dream_policy"] = round(wall - real_s - model_s, 1)
+    print(json.dumps(row, indent=2))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out, "a") as file:
+        file.write(json.dumps(row) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,62 @@
+"""Real collection (Algorithm 1, line 4): the current policy acts in the real env and D_i is stored."""
+
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.utils import obs_as_tensor
+
+if TYPE_CHECKING:
+    from sb3_mi.agent import MIAgent
+
+
+def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool:
+    """
+    Act with the agent's current policy in the real env for ``n_steps`` steps (rounded up to a multiple of the number of
+    envs), store D_i with the true last observations of finished episodes, and update the state normaliser. Like
+    SB3's ``collect_rollouts``, it calls the user's callbacks after every real vector step and counts ``num_timesteps``.
+
+    :param agent: The MIAgent
+    :param callback: The user's callbacks
+    :param n_steps: Number of real steps to collect
+    :return: False if a callback asked to stop training
+    """
+    assert agent.env is not None and agent._last_obs is not None, "No real env: call set_env() before learn()"
+    start, env, n_envs = time.perf_counter(), agent.env, agent.env.num_envs
+    n_iters = -(-n_steps // n_envs)
+    record: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "actions", "rewards", "next", "terminated", "truncated")}
+    agent.policy.set_training_mode(False)
+    callback.on_rollout_start()
+    continue_training = True
+    for step in range(n_iters):
+        with th.no_grad():
+            actions, _, _ = agent.policy(obs_as_tensor(agent._last_obs, agent.device))  # type: ignore[arg-type]
+        clipped_actions = np.clip(actions.cpu().numpy(), agent.action_space.low, agent.action_space.high)
+        new_obs, rewards, dones, infos = env.step(clipped_actions)
+        agent.num_timesteps += n_envs
+        next_obs = np.array(new_obs, copy=True)
+        truncated = np.array([info.get("TimeLimit.truncated", False) for info in infos], dtype=bool)
+        for i in np.flatnonzero(dones):
+            next_obs[i] = infos[i]["terminal_observation"]
+        if not np.all(np.isfinite(next_obs)) or not np.all(np.isfinite(rewards)):
+            raise ValueError(
+                f"The real env returned a non-finite observation or reward at generation {agent.generation}, "
+                f"step {step} of its collection ({agent.num_timesteps} real steps in all). MIAgent cannot learn a "
+                "model from NaN/inf states: check the env, or wrap it to end the episode on such states."
+            )
+        values = (agent._last_obs, clipped_actions, rewards, next_obs, dones & ~truncated, truncated)
+        for key, value in zip(record, values, strict=True):
+            record[key].append(np.array(value, copy=True))
+        callback.update_locals(locals())
+        agent._update_info_buffer(infos, dones)
+        agent._last_obs, agent._last_episode_starts = new_obs, dones
+        if not callback.on_step():
+            continue_training = False
+            break
+    callback.on_rollout_end()
+    chunk = agent.real_data.add(agent.generation, *(np.stack(record[key]) for key in record))
+    agent.transition.obs_normalizer.update(th.cat([chunk.obs, chunk.next_obs]))
+    agent._timings["real_collection"] += time.perf_counter() - start
+    return continue_training
