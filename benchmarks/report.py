@@ -1,0 +1,139 @@
+"""
+Tables and learning curves from the JSON lines written by ``benchmarks/sample_efficiency.py``.
+
+Each row is one evaluation of one run: ``env``, ``algo``, ``seed``, ``budget`` (the requested real-step budget),
+``real_steps`` (the real env steps actually taken), ``mean_return``, ``std_return``, ... Results are aggregated over
+seeds: the mean over seeds of each seed's evaluated mean return, its std over seeds, and the min-max band.
+"""
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+Row = dict[str, Any]
+
+
+def load_rows(path: str | Path) -> list[Row]:
+    """
+    :param path: A JSON-lines file (missing file: no rows)
+    :return: Its rows, in file order (blank lines are skipped, a truncated last line is reported and skipped)
+    """
+    path = Path(path)
+    if not path.is_file():
+        return []
+    rows = []
+    lines = path.read_text().splitlines()
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i != len(lines) - 1:
+                raise
+            print(f"{path}: ignoring a truncated last line (an interrupted write)")
+    return rows
+
+
+def aggregate(rows: list[Row]) -> dict[tuple[str, str], dict[int, dict[str, Any]]]:
+    """
+    :param rows: Rows of ``load_rows``
+    :return: ``{(env, algo): {budget: stats}}`` with stats ``returns`` (one per seed, by seed), ``seeds``, ``mean``,
+        ``std``, ``min``, ``max`` over seeds and ``real_steps`` (mean over seeds)
+    """
+    groups: dict[tuple[str, str], dict[int, dict[int, Row]]] = defaultdict(lambda: defaultdict(dict))
+    for row in rows:
+        # A repeated (env, algo, seed, budget) keeps its last row
+        groups[(row["env"], row["algo"])][int(row["budget"])][int(row["seed"])] = row
+    result: dict[tuple[str, str], dict[int, dict[str, Any]]] = {}
+    for key, by_budget in groups.items():
+        result[key] = {}
+        for budget in sorted(by_budget):
+            by_seed = by_budget[budget]
+            seeds = sorted(by_seed)
+            returns = np.array([by_seed[s]["mean_return"] for s in seeds], dtype=float)
+            result[key][budget] = dict(
+                seeds=seeds,
+                returns=returns,
+                mean=float(returns.mean()),
+                std=float(returns.std()),
+                min=float(returns.min()),
+                max=float(returns.max()),
+                real_steps=float(np.mean([by_seed[s]["real_steps"] for s in seeds])),
+                wall_time_s=float(np.mean([by_seed[s].get("wall_time_s", np.nan) for s in seeds])),
+            )
+    return result
+
+
+def summary_table(rows: list[Row]) -> str:
+    """
+    :param rows: Rows of ``load_rows``
+    :return: A markdown table per env: one line per algorithm, one column per budget, cells
+        ``mean ± std (n)`` of the evaluated return over the n seeds, and the mean wall time of a run at the last budget
+    """
+    stats = aggregate(rows)
+    if not stats:
+        return "(no results)"
+    out = []
+    for env in sorted({env for env, _ in stats}):
+        algos = sorted(algo for e, algo in stats if e == env)
+        budgets = sorted({b for e, algo in stats if e == env for b in stats[(e, algo)]})
+        header = ["algo", *(f"{b:,}" for b in budgets), "wall time (s)"]
+        lines = [f"{env}: mean ± std of the deterministic return over seeds (n seeds), columns = real-step budget", ""]
+        lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for algo in algos:
+            cells = [algo]
+            for budget in budgets:
+                s = stats[(env, algo)].get(budget)
+                cells.append("" if s is None else f"{s['mean']:.1f} ± {s['std']:.1f} ({len(s['seeds'])})")
+            last = stats[(env, algo)][max(stats[(env, algo)])]
+            cells.append(f"{last['wall_time_s']:.1f}")
+            lines.append("| " + " | ".join(cells) + " |")
+        out.append("\n".join(lines))
+    return "\n\n".join(out)
+
+
+def plot_curves(rows: list[Row], path: str | Path, title: str | None = None, log_x: bool = False) -> Path:
+    """
+    Plot the mean evaluated return against real env steps, one line per algorithm, with the min-max band over seeds.
+
+    :param rows: Rows of ``load_rows`` (of one env; rows of several envs are drawn as ``env/algo`` lines)
+    :param path: Where to write the PNG (parent folders are created)
+    :param title: Figure title (default: the env id)
+    :param log_x: Logarithmic x axis
+    :return: The path written
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stats = aggregate(rows)
+    envs = sorted({env for env, _ in stats})
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for (env, algo), by_budget in sorted(stats.items()):
+        budgets = sorted(by_budget)
+        x = np.array([by_budget[b]["real_steps"] for b in budgets])
+        mean = np.array([by_budget[b]["mean"] for b in budgets])
+        n_seeds = max(len(by_budget[b]["seeds"]) for b in budgets)
+        label = f"{algo if len(envs) == 1 else f'{env}/{algo}'} ({n_seeds} seed{'s' * (n_seeds > 1)})"
+        (line,) = ax.plot(x, mean, marker="o", label=label)
+        low = [by_budget[b]["min"] for b in budgets]
+        high = [by_budget[b]["max"] for b in budgets]
+        ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2)
+    if log_x:
+        ax.set_xscale("log")
+    ax.set_xlabel("real env steps")
+    ax.set_ylabel("deterministic evaluation return")
+    ax.set_title(title or ", ".join(envs))
+    ax.grid(alpha=0.3)
+    ax.legend(title="mean over seeds, band = min-max")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,307 @@
+"""
+Sample efficiency: MI vs TRPO vs PPO with their tuned zoo settings, the same seeds and the same real-step budgets.
+
+For each (algo, seed) the algorithm is built from the packaged yml of this project (``sb3_mi/zoo_hyperparams``:
+mi.yml, trpo.yml, ppo.yml; other algorithms: rl-zoo3's own yml), read and preprocessed by rl-zoo3's own
+``ExperimentManager`` (so ``n_envs``, ``normalize``, ``env_kwargs``, ``env_wrapper``, ``policy_kwargs`` strings,
+schedules... mean what they mean in the zoo). It learns up to each budget in turn, is evaluated deterministically on a
+separate env, and one JSON line per (algo, seed, budget) is appended to ``--out``. A sweep resumes where it stopped:
+rows already in ``--out`` are skipped and a partly done run continues from its checkpoint (model zip, VecNormalize
+statistics and, for MI, the real transitions) saved after each budget::
+
+    python benchmarks/sample_efficiency.py --env InvertedPendulum-v5 --algos mi trpo ppo --seeds 0 1 2 \\
+        --budgets 5000 10000 20000 50000 100000 --plot docs/InvertedPendulum-v5.png
+    python benchmarks/sample_efficiency.py --env InvertedPendulum-v5 --table-only --plot docs/InvertedPendulum-v5.png
+
+``wall_time_s`` is the cumulative training time of the run (evaluations excluded, kept across resumes); a resumed run
+is not bit-identical to an uninterrupted one (the RNG states are not checkpointed).
+"""
+
+import argparse
+import ast
+import contextlib
+import io
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import rl_zoo3
+import torch as th
+from report import load_rows, plot_curves, summary_table
+from rl_zoo3.exp_manager import ExperimentManager
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, sync_envs_normalization
+
+from sb3_mi.zoo import HYPERPARAMS_DIR, hyperparams_path
+
+TINY: dict[str, dict[str, Any]] = {
+    "mi": dict(
+        n_real_steps=200, n_epochs=1, n_transition=2, n_policy=1, n_steps=32, batch_size=32, n_critic_updates=1,
+        n_dream_envs=4, dream_horizon=50, model_batch_size=16, horizon=5, policy_kwargs="dict(net_arch=[16])",
+        transition_kwargs="dict(net_arch=[32, 32])", critic_kwargs="dict(net_arch=[32])",
+    ),
+    "trpo": dict(n_steps=64, batch_size=64, n_critic_updates=1, cg_max_steps=5, policy_kwargs="dict(net_arch=[16])"),
+    "ppo": dict(n_steps=64, batch_size=64, n_epochs=1, policy_kwargs="dict(net_arch=[16])"),
+    "sac": dict(learning_starts=64, batch_size=32, policy_kwargs="dict(net_arch=[16])"),
+}  # fmt: skip
+"""Hyperparameter overrides of ``--tiny``: networks and updates small enough for a run of seconds (tests, smoke runs)."""
+
+VERSIONED = ("sb3-mi", "torch", "stable-baselines3", "sb3-contrib", "rl_zoo3", "gymnasium", "mujoco", "numpy")
+
+
+@dataclass
+class ZooConfig:
+    """
+    The tuned settings of one algorithm on one env, read and preprocessed by rl-zoo3's ``ExperimentManager``.
+
+    :param algo: Zoo algorithm name (``mi``, ``trpo``, ``ppo``, ``sac``...)
+    :param env_id: Gymnasium id
+    :param hyperparams: The yml entry with the overrides applied, as written in the yml (JSON-serialisable)
+    :param kwargs: Constructor keywords of the algorithm (``policy`` included), preprocessed as the zoo does
+    :param manager: The zoo's manager, which builds the envs (``n_envs``, ``normalize``, ``env_kwargs``, wrappers)
+    :param callbacks: Callbacks named in the yml
+    """
+
+    algo: str
+    env_id: str
+    hyperparams: dict[str, Any]
+    kwargs: dict[str, Any]
+    manager: ExperimentManager
+    callbacks: list = field(default_factory=list)
+
+    def make_env(self, eval_env: bool = False, env_fn: Any = None) -> VecEnv:
+        """
+        :param eval_env: An evaluation env: one env, VecNormalize (if any) frozen and without reward normalisation
+        :param env_fn: Build the envs with this function instead of ``gym.make(env_id)`` (e.g. ``agent.make_dream_env``)
+        :return: The vectorised env, wrapped as the zoo wraps it
+        """
+        n_envs = 1 if eval_env else self.manager.n_envs
+        if env_fn is None:
+            return self.manager.create_envs(n_envs, eval_env=eval_env, no_log=True)
+        venv = make_vec_env(env_fn, n_envs=n_envs, seed=self.manager.seed, wrapper_class=self.manager.env_wrapper)
+        return self.manager._maybe_normalize(venv, eval_env)
+
+    def build(self, seed: int, env: VecEnv | None = None) -> BaseAlgorithm:
+        """
+        :param seed: Seed of the algorithm
+        :param env: The training env (default: ``make_env()``)
+        :return: A new model, built as the zoo builds it
+        """
+        env = env if env is not None else self.make_env()
+        kwargs = self.manager._preprocess_action_noise(dict(self.kwargs), dict(self.hyperparams), env)
+        return rl_zoo3.ALGOS[self.algo](env=env, seed=seed, verbose=0, device="cpu", **kwargs)
+
+
+def load_zoo_config(algo: str, env_id: str, overrides: dict[str, Any] | None = None, seed: int = 0) -> ZooConfig:
+    """
+    :param algo: Zoo algorithm name; read from this package's ``<algo>.yml`` if it ships one, else from rl-zoo3's
+    :param env_id: Gymnasium id (the yml's ``default`` entry is used when the env is not listed)
+    :param overrides: Hyperparameters replacing the yml's (same format as the yml: ``policy_kwargs`` may be a string)
+    :param seed: Seed of the envs the config builds
+    :return: The config
+    """
+    conf = str(hyperparams_path(algo)) if (HYPERPARAMS_DIR / f"{algo}.yml").is_file() else None
+    overrides = dict(overrides or {})
+    manager = ExperimentManager(
+        argparse.Namespace(), algo, env_id, "logs", hyperparams=overrides, seed=seed, verbose=0, config=conf
+    )
+    with contextlib.redirect_stdout(io.StringIO()):  # the zoo prints which file and entry it read
+        hyperparams, saved = manager.read_hyperparameters()
+        kwargs, manager.env_wrapper, callbacks, manager.vec_env_wrapper = manager._preprocess_hyperparams(hyperparams)
+    raw = json.loads(json.dumps(saved, default=str))
+    return ZooConfig(algo, env_id, raw, kwargs, manager, callbacks)
+
+
+def evaluate(model: BaseAlgorithm, eval_env: VecEnv, n_eval_episodes: int, seed: int) -> tuple[float, float]:
+    """
+    :param model: The trained model
+    :param eval_env: An env of ``ZooConfig.make_env(eval_env=True)``; its VecNormalize statistics are synced first
+    :param n_eval_episodes: Episodes to run
+    :param seed: Seed of the evaluation episodes (the same episodes at every budget)
+    :return: Mean and std of the deterministic episode return
+    """
+    if model.get_env() is not None:
+        sync_envs_normalization(model.get_env(), eval_env)  # type: ignore[arg-type]
+    eval_env.seed(seed)
+    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=True)
+    return float(mean), float(std)
+
+
+def machine_info() -> dict[str, Any]:
+    """:return: Platform, CPU model and count, torch threads"""
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    return dict(platform=platform.platform(), python=platform.python_version(), cpu=cpu, cpu_count=os.cpu_count(),
+                torch_threads=th.get_num_threads())  # fmt: skip
+
+
+def package_versions() -> dict[str, str]:
+    """:return: Versions of the packages that matter for the results"""
+    versions = {}
+    for name in VERSIONED:
+        with contextlib.suppress(metadata.PackageNotFoundError):
+            versions[name] = metadata.version(name)
+    return versions
+
+
+def _save(model: BaseAlgorithm, ckpt: Path, meta: dict[str, Any]) -> None:
+    """Checkpoint a run after a budget: model zip, VecNormalize stats, MI's real transitions, then the meta json."""
+    ckpt.parent.mkdir(parents=True, exist_ok=True)
+    model.save(ckpt.with_suffix(".zip"))
+    if model.get_vec_normalize_env() is not None:
+        model.get_vec_normalize_env().save(str(ckpt.with_suffix(".vecnormalize.pkl")))
+    if hasattr(model, "save_replay_buffer") and hasattr(model, "real_data"):  # MIAgent: the real data it learns from
+        model.save_replay_buffer(ckpt.with_suffix(".real.pkl"))
+    # Written last: a checkpoint counts only once its meta says so
+    tmp = ckpt.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(meta))
+    os.replace(tmp, ckpt.with_suffix(".json"))
+
+
+def _load(config: ZooConfig, ckpt: Path, meta: dict[str, Any]) -> BaseAlgorithm | None:
+    """:return: The checkpointed model with its env, or None if the checkpoint does not match its meta"""
+    env = config.make_env()
+    if isinstance(env, VecNormalize):
+        env = VecNormalize.load(str(ckpt.with_suffix(".vecnormalize.pkl")), env.venv)
+    model = rl_zoo3.ALGOS[config.algo].load(ckpt.with_suffix(".zip"), env=env, device="cpu")
+    if ckpt.with_suffix(".real.pkl").is_file():
+        model.load_replay_buffer(ckpt.with_suffix(".real.pkl"))
+    return model if model.num_timesteps == meta["real_steps"] else None
+
+
+def run_seed(
+    env_id: str,
+    algo: str,
+    seed: int,
+    budgets: list[int],
+    out: Path,
+    n_eval_episodes: int = 10,
+    overrides: dict[str, Any] | None = None,
+    ckpt_dir: Path | None = None,
+) -> int:
+    """
+    Learn one (algo, seed) up to each budget in turn and append a row per budget not already in ``out``.
+
+    :param env_id: Gymnasium id
+    :param algo: Zoo algorithm name
+    :param seed: Seed of the run (its evaluation episodes use ``seed + 10_000``)
+    :param budgets: Real-step budgets
+    :param out: The JSON-lines file
+    :param n_eval_episodes: Evaluation episodes per budget
+    :param overrides: Hyperparameters replacing the yml's
+    :param ckpt_dir: Folder of the checkpoints (default: ``<out folder>/ckpt``)
+    :return: The number of rows appended
+    """
+    config = load_zoo_config(algo, env_id, overrides, seed)
+    name = f"{algo} seed {seed}"
+    done = {int(r["budget"]): r for r in load_rows(out) if (r["env"], r["algo"], int(r["seed"])) == (env_id, algo, seed)}
+    if any(r["hyperparameters"] != config.hyperparams for r in done.values()):
+        raise SystemExit(f"{out} has rows of {env_id} {name} with other hyperparameters: use another --out")
+    budgets = sorted(set(budgets))
+    todo = [b for b in budgets if b not in done]
+    if not todo:
+        print(f"{name}: all {len(budgets)} budgets already in {out}, skipped")
+        return 0
+    ckpt = (ckpt_dir or out.parent / "ckpt") / f"{env_id}_{algo}_{seed}"
+    meta = json.loads(ckpt.with_suffix(".json").read_text()) if ckpt.with_suffix(".json").is_file() else None
+    model = None
+    if meta is not None and meta["budget"] < todo[0] and meta["hyperparameters"] == config.hyperparams:
+        model = _load(config, ckpt, meta)
+    if model is None:
+        model, start_budget, wall = config.build(seed), 0, 0.0
+        print(f"{name}: starting; budgets to do: {todo}" + (f" (done: {sorted(done)})" if done else ""))
+    else:
+        start_budget, wall = meta["budget"], meta["wall_time_s"]
+        print(f"{name}: resuming from its checkpoint at {model.num_timesteps} real steps; budgets to do: {todo}")
+    eval_env, appended = config.make_env(eval_env=True), 0
+    for budget in (b for b in budgets if start_budget < b <= todo[-1]):
+        start = time.perf_counter()
+        if budget > model.num_timesteps:
+            model.learn(budget - model.num_timesteps, callback=config.callbacks or None, reset_num_timesteps=False)
+        wall += time.perf_counter() - start
+        if budget not in done:
+            start = time.perf_counter()
+            mean, std = evaluate(model, eval_env, n_eval_episodes, seed + 10_000)
+            row = dict(
+                env=env_id, algo=algo, seed=seed, budget=budget, real_steps=int(model.num_timesteps),
+                mean_return=mean, std_return=std, n_eval_episodes=n_eval_episodes, wall_time_s=round(wall, 2),
+                eval_time_s=round(time.perf_counter() - start, 2), machine=machine_info(), versions=package_versions(),
+                hyperparameters=config.hyperparams, time=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            )  # fmt: skip
+            out.parent.mkdir(parents=True, exist_ok=True)
+            with open(out, "a") as f:
+                f.write(json.dumps(row) + "\n")
+            appended += 1
+            print(
+                f"{name} budget {budget:>7}: return {mean:9.2f} ± {std:7.2f} ({model.num_timesteps} real steps, {wall:.0f} s)"
+            )
+        meta = dict(budget=budget, real_steps=int(model.num_timesteps), wall_time_s=wall, hyperparameters=config.hyperparams)
+        _save(model, ckpt, meta)
+    return appended
+
+
+def parse_overrides(items: list[str], algos: list[str]) -> dict[str, dict[str, Any]]:
+    """
+    :param items: ``key=value`` (for every algorithm) or ``algo.key=value`` (for one); values are python literals,
+        anything else is kept as a string (``policy_kwargs=dict(net_arch=[64])`` is evaluated by the zoo)
+    :param algos: The algorithms of the sweep
+    :return: Overrides per algorithm
+    """
+    overrides: dict[str, dict[str, Any]] = {algo: {} for algo in algos}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--hyperparams takes key=value or algo.key=value, got {item!r}")
+        try:
+            parsed = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            parsed = value
+        prefix, dot, rest = key.partition(".")
+        for algo in [prefix] if dot else algos:
+            overrides.setdefault(algo, {})[rest if dot else key] = parsed
+    return overrides
+
+
+def main(argv: list[str] | None = None) -> None:
+    formatter = type("Formatter", (argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter), {})
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=formatter)
+    parser.add_argument("--env", default="InvertedPendulum-v5", help="gymnasium id")
+    parser.add_argument("--algos", nargs="+", default=["mi", "trpo", "ppo"], help="zoo algorithm names")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="run seeds (evaluation: seed + 10000)")
+    parser.add_argument("--budgets", nargs="+", type=int, default=[5000, 10000, 20000, 50000, 100000], help="real steps")
+    parser.add_argument("--out", type=Path, default=None, help="JSON-lines file; None: benchmarks/results/<env>.jsonl")
+    parser.add_argument("--ckpt-dir", type=Path, default=None, help="checkpoint folder; None: <out folder>/ckpt")
+    parser.add_argument("--n-eval-episodes", type=int, default=10, help="deterministic evaluation episodes per budget")
+    parser.add_argument("--hyperparams", nargs="+", default=[], metavar="[ALGO.]KEY=VALUE", help="override the yml")
+    parser.add_argument("--tiny", action="store_true", help="tiny networks and updates (smoke tests, not results)")
+    parser.add_argument("--plot", type=Path, default=None, help="write the learning curves to this PNG")
+    parser.add_argument("--log-x", action="store_true", help="logarithmic x axis in the plot")
+    parser.add_argument("--table-only", action="store_true", help="only print the table (and plot) from --out")
+    parser.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads")
+    args = parser.parse_args(argv)
+    out = args.out or Path(__file__).resolve().parent / "results" / f"{args.env}.jsonl"
+    if not args.table_only:
+        th.set_num_threads(args.torch_threads)
+        overrides = parse_overrides(args.hyperparams, args.algos)
+        for algo in args.algos:
+            overrides[algo] = {**(TINY.get(algo, {}) if args.tiny else {}), **overrides[algo]}
+            for seed in args.seeds:
+                run_seed(args.env, algo, seed, args.budgets, out, args.n_eval_episodes, overrides[algo], args.ckpt_dir)
+    rows = [row for row in load_rows(out) if row["env"] == args.env]
+    print(summary_table(rows))
+    if args.plot is not None:
+        print(f"wrote {plot_curves(rows, args.plot, f'{args.env}: sample efficiency', log_x=args.log_x)}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,111 @@
+"""The examples and the sample-efficiency benchmark run to completion as subprocesses, at tiny budgets."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from report import load_rows, plot_curves, summary_table  # noqa: E402
+from sample_efficiency import parse_overrides  # noqa: E402
+
+EVAL = ("--n-eval-episodes", "2")
+
+
+def run(script: str, *args: str, cwd: Path, timeout: float = 90) -> str:
+    """Run ``python <script> <args>`` in ``cwd``, fail with its output if it fails, and return its stdout."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    result = subprocess.run(
+        [sys.executable, str(ROOT / script), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+    )
+    assert result.returncode == 0, f"{script} {args} failed:\n{result.stdout[-3000:]}\n{result.stderr[-5000:]}"
+    return result.stdout
+
+
+def test_quickstart(tmp_path):
+    stdout = run("examples/quickstart.py", "--timesteps", "400", "--tiny", *EVAL, cwd=tmp_path)
+    assert "InvertedPendulum-v5: deterministic return" in stdout and "after 400 real env steps" in stdout
+    assert "wall time:" in stdout
+
+
+def test_compare_with_trpo(tmp_path):
+    args = ("--timesteps", "400", "--seeds", "0", "1", "--n-points", "2", "--tiny", *EVAL, "--out-dir", "cmp")
+    stdout = run("examples/compare_with_trpo.py", *args, cwd=tmp_path)
+    assert (tmp_path / "cmp" / "InvertedPendulum-v5.png").stat().st_size > 10_000
+    rows = load_rows(tmp_path / "cmp" / "InvertedPendulum-v5.jsonl")
+    assert sorted({(r["algo"], r["seed"], r["budget"]) for r in rows}) == [
+        (algo, seed, budget) for algo in ("mi", "ppo", "trpo") for seed in (0, 1) for budget in (200, 400)
+    ]
+    for algo in ("mi", "trpo", "ppo"):
+        assert f"| {algo} |" in stdout and "(2)" in stdout
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_train_other_algo_in_dream(tmp_path, algo):
+    args = ("--algo", algo, "--timesteps", "400", "--dream-timesteps", "256", "--tiny", *EVAL)
+    stdout = run("examples/train_other_algo_in_dream.py", *args, cwd=tmp_path)
+    assert "MI (400 real steps), real-env return:" in stdout
+    assert f"{algo.upper()} trained in MI's dream" in stdout and "0 real" in stdout
+
+
+def test_custom_env(tmp_path):
+    stdout = run("examples/custom_env.py", "--timesteps", "400", "--tiny", *EVAL, cwd=tmp_path)
+    gap = float(stdout.split("largest gap over 200 random steps:")[1].split()[0])
+    assert gap < 1e-5
+    assert "PointMassReach-v0: deterministic return" in stdout and "after 400 real env steps" in stdout
+
+
+def test_sample_efficiency_resumes(tmp_path):
+    out = tmp_path / "results" / "InvertedPendulum-v5.jsonl"
+    common = ("--env", "InvertedPendulum-v5", "--seeds", "0", "--tiny", *EVAL, "--out", str(out))
+    run("benchmarks/sample_efficiency.py", *common, "--budgets", "200", "400", cwd=tmp_path)
+    first = out.read_text().splitlines()
+    rows = [json.loads(line) for line in first]
+    assert sorted((r["algo"], r["budget"]) for r in rows) == [(a, b) for a in ("mi", "ppo", "trpo") for b in (200, 400)]
+    for row in rows:
+        assert row["real_steps"] >= row["budget"] and row["machine"]["torch_threads"] == 1
+        assert {"mean_return", "std_return", "wall_time_s", "versions", "hyperparameters"} <= set(row)
+    assert {r["hyperparameters"].get("normalize") for r in rows if r["algo"] != "mi"} == {True}  # tuned zoo settings
+    assert (tmp_path / "results" / "ckpt" / "InvertedPendulum-v5_mi_0.real.pkl").is_file()
+
+    # Same sweep plus one budget: the done rows are skipped, each run continues from its checkpoint
+    stdout = run("benchmarks/sample_efficiency.py", *common, "--budgets", "200", "400", "600", "--plot", "c.png", cwd=tmp_path)
+    second = out.read_text().splitlines()
+    assert second[: len(first)] == first and len(second) == len(first) + 3
+    new = [json.loads(line) for line in second[len(first) :]]
+    assert sorted(r["algo"] for r in new) == ["mi", "ppo", "trpo"] and {r["budget"] for r in new} == {600}
+    for algo in ("mi", "trpo", "ppo"):
+        assert f"{algo} seed 0: resuming from its checkpoint" in stdout
+        done = {r["budget"]: r for r in rows if r["algo"] == algo}
+        new_row = next(r for r in new if r["algo"] == algo)
+        assert new_row["wall_time_s"] >= done[400]["wall_time_s"]  # cumulative over the resumed run
+    mi_row = next(r for r in new if r["algo"] == "mi")
+    assert mi_row["real_steps"] == 600
+    assert (tmp_path / "c.png").is_file()
+
+    # Nothing left to do: nothing appended; --table-only prints the table from the file
+    stdout = run("benchmarks/sample_efficiency.py", *common, "--budgets", "200", "400", "600", cwd=tmp_path)
+    assert "skipped" in stdout and out.read_text().splitlines() == second
+    stdout = run("benchmarks/sample_efficiency.py", *common, "--table-only", cwd=tmp_path)
+    assert "| mi | " in stdout and "600" in stdout
+
+
+def test_report_aggregates_over_seeds(tmp_path):
+    rows = [
+        dict(env="E-v0", algo=algo, seed=seed, budget=budget, real_steps=budget + seed, mean_return=value, wall_time_s=1.0)
+        for algo, offset in (("mi", 0.0), ("trpo", 10.0))
+        for seed in (0, 1, 2)
+        for budget, value in ((100, offset + seed), (200, offset + 2 * seed))
+    ]
+    table = summary_table(rows)
+    assert "| mi | 1.0 ± 0.8 (3) | 2.0 ± 1.6 (3) |" in table and "| trpo | 11.0 ± 0.8 (3) |" in table
+    assert plot_curves(rows, tmp_path / "p" / "curves.png", "t", log_x=True).stat().st_size > 10_000
+
+
+def test_parse_overrides():
+    overrides = parse_overrides(["gamma=0.9", "mi.policy_kwargs=dict(net_arch=[8])", "ppo.use_sde=True"], ["mi", "ppo"])
+    assert overrides == {"mi": {"gamma": 0.9, "policy_kwargs": "dict(net_arch=[8])"}, "ppo": {"gamma": 0.9, "use_sde": True}}
