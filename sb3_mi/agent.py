@@ -126,7 +126,7 @@ class MIAgent(BaseAlgorithm):
         model_loss: str = "wgan",
         n_dream_envs: int = 16,
         dream_horizon: int = 200,
-        model_batch_size: int = 256,
+        model_batch_size: int = 64,
         model_learning_rate: float = 3e-4,
         critic_learning_rate: float = 1e-4,
         model_ppo_epochs: int = 3,

@@ -45,6 +45,8 @@ PAPER_TABLE = {
     "Reacher-v5": (1, 5, 100, 50, 15, 1e-5),
 }
 TABLE_KEYS = ("n_epochs", "eta", "n_transition", "n_policy", "horizon", "ent_coef")
+# Where mi.yml departs from the table on purpose, with the measurement written beside the entry
+MEASURED_DEPARTURES = {("InvertedPendulum-v5", "eta"): 10.0}
 
 
 def run_zoo(*args: str, cwd: Path, timeout: float = 170) -> subprocess.CompletedProcess:
@@ -168,7 +170,9 @@ def test_every_mi_entry_builds_an_agent(env_id: str, tmp_path: Path, monkeypatch
     for key in TABLE_KEYS:
         assert getattr(model, key) == entry[key], key
     if env_id in PAPER_TABLE:
-        assert tuple(entry[key] for key in TABLE_KEYS) == PAPER_TABLE[env_id]
+        row = zip(TABLE_KEYS, PAPER_TABLE[env_id], strict=True)
+        paper = {key: MEASURED_DEPARTURES.get((env_id, key), value) for key, value in row}
+        assert {key: entry[key] for key in TABLE_KEYS} == paper
         assert entry["n_timesteps"] <= 1e5
     model.env.close()
 

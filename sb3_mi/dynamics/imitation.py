@@ -166,7 +166,7 @@ class ModelImitation(nn.Module):
         critic: Critic,
         termination_fn: TerminationFn,
         horizon: int = 20,
-        batch_size: int = 256,
+        batch_size: int = 64,
         eta: float = 10.0,
         delta: float = 1.0,
         lambda_gp: float = 10.0,

@@ -36,11 +36,15 @@ Ant-v5:
   env_kwargs:
     include_cfrc_ext_in_observation: false
 
+# eta: the paper's table says 1. Our l2 term is SLBO's norm ||mu - delta||_2 on normalised deltas, whose scale
+# against the PPO term need not match the authors' code: measured here (seed 0) eta=1 let the PPO term undo the fit
+# (one-step model error 0.45 -> 1.0 state-stds, eval return 1000 -> 2 between 2k and 4k real steps); eta=10 reached
+# 1000 at 4k real steps and stayed there. See CHANGELOG.md.
 InvertedPendulum-v5:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
   n_epochs: 1
-  eta: 1.0
+  eta: 10.0
   n_transition: 100
   n_policy: 50
   horizon: 15
