@@ -63,7 +63,7 @@ def main() -> None:
     start = time.perf_counter()
     agent.learn(args.timesteps)
     wall = time.perf_counter() - start
-    real_s, model_s = agent._timings["real_collection"], agent._timings["model_imitation"]
+    real_s, model_s = agent.timings["real_collection"], agent.timings["model_imitation"]
     row = {
         "env": args.env,
         "real_steps": agent.num_timesteps,

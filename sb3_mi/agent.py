@@ -246,7 +246,8 @@ class MIAgent(BaseAlgorithm):
         )
         self.policy = self.trpo.policy
         self._queue_modules: list[ActorCriticPolicy] = []
-        self._timings = {"real_collection": 0.0, "model_imitation": 0.0}
+        # seconds spent in the parts of Algorithm 1 during the current learn() (the rest is TRPO in the dream)
+        self.timings = {"real_collection": 0.0, "model_imitation": 0.0}
 
     def _resolve_env_fns(self) -> tuple[Any, Any]:
         """The dream's reward and termination: the user's, else the registered ones of the env, else learned heads."""
@@ -299,7 +300,7 @@ class MIAgent(BaseAlgorithm):
         self.imitation.eval()
         for key, value in mean_stats(history).items():
             self.logger.record(f"mi/{key}", value)
-        self._timings["model_imitation"] += time.perf_counter() - start
+        self.timings["model_imitation"] += time.perf_counter() - start
 
     def _check_finite(self, stats: dict[str, float]) -> None:
         bad = sorted(key for key, value in stats.items() if not np.isfinite(value))
@@ -341,9 +342,9 @@ class MIAgent(BaseAlgorithm):
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
         self.logger.record("time/dream_timesteps", self.trpo.num_timesteps, exclude="tensorboard")
-        for key, seconds in self._timings.items():
+        for key, seconds in self.timings.items():
             self.logger.record(f"time/{key}_s", round(seconds, 2))
-        self.logger.record("time/dream_policy_s", round(elapsed - sum(self._timings.values()), 2))
+        self.logger.record("time/dream_policy_s", round(elapsed - sum(self.timings.values()), 2))
         self.logger.dump(step=self.num_timesteps)
 
     def learn(
@@ -370,7 +371,7 @@ class MIAgent(BaseAlgorithm):
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
         self.trpo.set_logger(self.logger)
-        self._timings = dict.fromkeys(self._timings, 0.0)
+        self.timings = dict.fromkeys(self.timings, 0.0)
         callback.on_training_start(locals(), globals())
         loop = ModelImitationCallback(self, callback, total_timesteps, log_interval)
         self.trpo.learn(total_timesteps=2**62, callback=loop, log_interval=None, reset_num_timesteps=False)  # type: ignore[arg-type]
@@ -401,7 +402,7 @@ class MIAgent(BaseAlgorithm):
         return [
             *super()._excluded_save_params(),
             "trpo", "dream_env", "dynamics", "imitation", "real_data", "transition", "critic", "learned_fns",
-            "_queue_modules", "_timings",
+            "_queue_modules", "timings",
         ]  # fmt: skip
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

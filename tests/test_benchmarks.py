@@ -1,0 +1,44 @@
+"""The benchmark scripts run to completion at a tiny budget (their numbers are measured in benchmarks/, not here)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "n_real_steps=100",
+    "n_transition=2",
+    "n_policy=1",
+    "n_steps=16",
+    "n_dream_envs=2",
+    "policy_kwargs=dict(net_arch=[16])",
+]
+
+
+def run(script: str, *args: str, cwd: Path) -> str:
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / script), *args], cwd=cwd, capture_output=True, text=True, timeout=240
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    return result.stdout
+
+
+def test_speed(tmp_path):
+    out = tmp_path / "speed.jsonl"
+    run("speed.py", "--env", "Pendulum-v1", "--timesteps", "200", "--out", str(out), "--hyperparams", *TINY, cwd=tmp_path)
+    row = json.loads(out.read_text().splitlines()[-1])
+    assert row["real_steps"] == 200 and set(row["dream_steps_per_s"]) == {"1", "16", "256"}
+    assert set(row["split_s"]) == {"real_collection", "model_imitation", "dream_policy"}
+
+
+def test_model_error(tmp_path):
+    out, png = tmp_path / "model_error.jsonl", tmp_path / "error.png"
+    args = ["--env", "Pendulum-v1", "--timesteps", "200", "--held-out-steps", "300", "--max-k", "10"]
+    run("model_error.py", *args, "--out", str(out), "--plot", str(png), "--hyperparams", *TINY, cwd=tmp_path)
+    row = json.loads(out.read_text())
+    for loss in ("wgan", "l2"):
+        errors = row["models"][loss]["k_step_error"]
+        assert len(errors) == 10 and all(e >= 0 for e in errors)
+        assert row["models"][loss]["w1_independent_critic"] >= -0.05
+    assert png.stat().st_size > 1000
