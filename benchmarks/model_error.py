@@ -104,8 +104,8 @@ def main() -> None:
     for loss, agent in agents.items():
         errors = k_step_errors(agent, episodes, args.max_k, scale)
         row["models"][loss] = {"k_step_error": errors, "w1_independent_critic": independent_w1(agent, episodes)}
-        print(f"{loss:5s} error k=1 {errors[0]:.4f} k=10 {errors[9]:.4f} k=20 {errors[19]:.4f} "
-              f"W1 {row['models'][loss]['w1_independent_critic']:.4f}")  # fmt: skip
+        shown = " ".join(f"k={k} {errors[k - 1]:.4f}" for k in (1, 10, 20, 50) if k <= len(errors))
+        print(f"{loss:5s} error {shown} W1 {row['models'][loss]['w1_independent_critic']:.4f}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "a") as file:
         file.write(json.dumps(row) + "\n")
