@@ -106,3 +106,21 @@ def test_log_prob_is_gaussian():
 
 def test_steps_to_end():
     assert steps_to_end(np.array([False, False, True, False, True])).tolist() == [3, 2, 1, 2, 1]
+
+
+def test_inference_net_follows_the_parameters():
+    # the dream's folded copy of the spectrally normalised net must always equal the net itself
+    env = gym.make("Hopper-v5")
+    model = GaussianTransition(env.observation_space, env.action_space, net_arch=[16, 16])
+    model.obs_normalizer.update(th.randn(100, 11, dtype=th.float64))
+    obs, action = th.randn(5, 11, dtype=th.float64), th.rand(5, 3)
+    optimizer = th.optim.Adam(model.parameters(), lr=1e-2)
+    for _ in range(3):
+        model.train()
+        optimizer.zero_grad()
+        model(obs, action)[0].sum().backward()
+        optimizer.step()
+        model.eval()
+        expected = model.to_next_obs(obs, model(obs, action)[0]).detach()
+        th.testing.assert_close(model.predict_mean(obs, action), expected)
+    assert not any("inference" in key for key in model.state_dict())

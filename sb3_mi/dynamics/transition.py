@@ -1,6 +1,8 @@
 """The Gaussian transition model T_phi(s' | s, a) = N(mu_phi(s, a), Sigma_phi(s, a)) of the paper."""
 
+import copy
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -68,6 +70,7 @@ class GaussianTransition(nn.Module):
         self.register_buffer("action_half_range", (high - low) / 2)
         self.log_std_bounds = log_std_bounds
         self.net = mlp(self.obs_dim + self.act_dim, 2 * self.obs_dim, net_arch, activation_fn, spectral_norm)
+        self._inference: dict[str, Any] = {}  # see inference_net (a plain dict: not a sub-module, not in the state dict)
         low, high = log_std_bounds
         if not low < log_std_init < high:
             raise ValueError(f"log_std_init={log_std_init} must lie inside log_std_bounds={log_std_bounds}")
@@ -114,10 +117,31 @@ class GaussianTransition(nn.Module):
         delta = mean + log_std.exp() * noise
         return self.to_next_obs(obs, delta), delta
 
+    def inference_net(self) -> nn.Sequential:
+        """
+        :return: A copy of the network with the spectral norms folded into plain weights, rebuilt whenever a parameter or
+            buffer of the network has changed since the last call (torch's in-place version counters tell), so the dream's
+            many forward passes skip the per-call weight normalisation of the parametrisation
+        """
+        key = tuple((id(t), t._version) for t in self.net.state_dict(keep_vars=True).values())
+        if self._inference.get("key") != key:
+            layers = []
+            with th.no_grad():
+                for module in self.net:
+                    if isinstance(module, nn.Linear):  # a parametrised weight is computed (in eval mode: no power step)
+                        plain = nn.Linear(module.in_features, module.out_features, dtype=module.bias.dtype)
+                        plain.weight.copy_(module.weight)
+                        plain.bias.copy_(module.bias)
+                        module = plain
+                    layers.append(copy.deepcopy(module) if not isinstance(module, nn.Linear) else module)
+            self._inference.update(key=key, net=nn.Sequential(*layers).eval().requires_grad_(False))
+        return self._inference["net"]
+
     @th.no_grad()
     def predict_mean(self, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
         """:return: s + sigma_n * mu_phi(s, a): the next state the dream env uses (the paper trains the policy on the mean)"""
-        mean, _ = self(obs, action)
+        net = self.net if self.training else self.inference_net()
+        mean = net(self.inputs(obs, action))[..., : self.obs_dim]
         return self.to_next_obs(obs, mean)
 
     def log_prob(self, obs: th.Tensor, action: th.Tensor, normalized_delta: th.Tensor) -> th.Tensor:
