@@ -2,11 +2,13 @@
 
 import copy
 import io
+import os
 import pathlib
 import sys
 import time
 import warnings
 from collections import deque
+from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -26,7 +28,7 @@ from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
 from sb3_mi.dynamics.learned_fns import LearnedEnvFns
 from sb3_mi.env_fns import get_env_fns
 from sb3_mi.trpo import MITRPO
-from sb3_mi.validation import env_id_of, validate_settings, validate_spaces
+from sb3_mi.validation import check_env_fns, check_finite_stats, env_id_of, validate_settings, validate_spaces
 
 SelfMIAgent = TypeVar("SelfMIAgent", bound="MIAgent")
 
@@ -265,6 +267,7 @@ class MIAgent(BaseAlgorithm):
             )
             reward_fn = reward_fn or self.learned_fns.reward_fn
             termination_fn = termination_fn or self.learned_fns.termination_fn
+        check_env_fns(reward_fn, termination_fn, self.observation_space, self.action_space)
         return reward_fn, termination_fn
 
     def push_policy(self) -> None:
@@ -295,25 +298,12 @@ class MIAgent(BaseAlgorithm):
             stats = self.imitation.update(self.real_data, policies)
             if self.learned_fns is not None:
                 stats.update(self.learned_fns.update(self.real_data))
-            self._check_finite(stats)
+            check_finite_stats(stats, self.generation)
             history.append(stats)
         self.imitation.eval()
         for key, value in mean_stats(history).items():
             self.logger.record(f"mi/{key}", value)
         self.timings["model_imitation"] += time.perf_counter() - start
-
-    def _check_finite(self, stats: dict[str, float]) -> None:
-        bad = sorted(key for key, value in stats.items() if not np.isfinite(value))
-        if bad:
-            part = (
-                "critic"
-                if any(k in ("critic_loss", "hinge_loss", "gradient_penalty", "w1_estimate") for k in bad)
-                else "transition"
-            )
-            raise FloatingPointError(
-                f"The {part} model produced non-finite values ({', '.join(bad)}) at generation {self.generation}. "
-                "Training stopped rather than continue on NaN: lower model_learning_rate / critic_learning_rate or eta."
-            )
 
     def reset_dream(self) -> None:
         """Start fresh dream episodes from real states, so the policy's next rollouts come from the current model."""
@@ -377,6 +367,32 @@ class MIAgent(BaseAlgorithm):
         self.trpo.learn(total_timesteps=2**62, callback=loop, log_interval=None, reset_num_timesteps=False)  # type: ignore[arg-type]
         callback.on_training_end()
         return self
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """
+        Save the agent like any SB3 algorithm, but to a temporary file first, renamed onto ``path`` once complete, so an
+        interruption or an error never leaves a half-written zip (nor spoils an older save at the same path).
+
+        :param path: Path of the zip (".zip" is added if missing) or a file-like object
+        :param exclude: Names of parameters to exclude in addition to the default ones
+        :param include: Names of parameters that might be excluded but should be included anyway
+        """
+        if isinstance(path, io.BufferedIOBase):
+            return super().save(path, exclude, include)
+        final = pathlib.Path(path)
+        final = final if final.suffix == ".zip" else final.with_name(final.name + ".zip")
+        final.parent.mkdir(parents=True, exist_ok=True)
+        partial = final.with_name(f".{final.name}.partial")
+        try:
+            super().save(partial, exclude, include)
+            os.replace(partial, final)
+        finally:
+            partial.unlink(missing_ok=True)
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """

@@ -31,9 +31,19 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     callback.on_rollout_start()
     continue_training = True
     for step in range(n_iters):
-        with th.no_grad():
-            actions, _, _ = agent.policy(obs_as_tensor(agent._last_obs, agent.device))  # type: ignore[arg-type]
+        try:
+            with th.no_grad():
+                actions, _, _ = agent.policy(obs_as_tensor(agent._last_obs, agent.device))  # type: ignore[arg-type]
+        except ValueError as error:  # torch's distributions refuse NaN parameters
+            actions = th.full((n_envs, *agent.action_space.shape), float("nan"))
+            if all(th.isfinite(param).all() for param in agent.policy.parameters()):
+                raise error
         clipped_actions = np.clip(actions.cpu().numpy(), agent.action_space.low, agent.action_space.high)
+        if not np.all(np.isfinite(clipped_actions)):
+            raise FloatingPointError(
+                f"The policy produced non-finite actions at generation {agent.generation}, step {step} of its real "
+                "collection: its parameters hold NaN/inf. Training stopped before sending them to the real env."
+            )
         new_obs, rewards, dones, infos = env.step(clipped_actions)
         agent.num_timesteps += n_envs
         next_obs = np.array(new_obs, copy=True)

@@ -57,6 +57,12 @@ class MITRPO(TRPO):
 
     def train(self) -> None:
         super().train()
+        bad = [name for name, param in self.policy.named_parameters() if not th.isfinite(param).all()]
+        if bad:
+            raise FloatingPointError(
+                f"The policy's parameters {bad} became non-finite in TRPO update {self._n_updates} in the dream. Training "
+                "stopped rather than continue on NaN: check the dream's rewards (reward_fn) or lower target_kl."
+            )
         self.clip_std()
 
     def _setup_learn(

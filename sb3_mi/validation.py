@@ -2,6 +2,8 @@
 
 from typing import Any
 
+import numpy as np
+import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
@@ -66,3 +68,48 @@ def env_id_of(env: VecEnv) -> str | None:
     except (AttributeError, IndexError):
         return None
     return getattr(spec, "id", None)
+
+
+def check_env_fns(reward_fn: Any, termination_fn: Any, observation_space: spaces.Box, action_space: spaces.Box) -> None:
+    """
+    Call the dream's reward and termination functions once on a small batch of the spaces' samples, so a wrong output
+    is found before any training time is spent.
+
+    :param reward_fn: Batched reward (obs, action, next_obs) -> (batch,) float
+    :param termination_fn: Batched termination (obs, action, next_obs) -> (batch,) bool
+    :param observation_space: The real env's observation space
+    :param action_space: The real env's action space
+    :raises ValueError: On a wrong shape, dtype or non-finite reward
+    """
+    dtype = th.float64 if observation_space.dtype == np.float64 else th.float32
+    obs, next_obs = (th.as_tensor(np.stack([observation_space.sample() for _ in range(3)]), dtype=dtype) for _ in range(2))
+    actions = th.as_tensor(np.stack([action_space.sample() for _ in range(3)]))
+    hint = "it must map tensors obs (batch, obs_dim), action (batch, act_dim), next_obs (batch, obs_dim) to"
+    reward = reward_fn(obs, actions, next_obs)
+    if not isinstance(reward, th.Tensor) or reward.shape != (3,) or not reward.is_floating_point():
+        got = f"{type(reward).__name__} {getattr(reward, 'shape', '')} {getattr(reward, 'dtype', '')}"
+        raise ValueError(f"reward_fn returned {got} for a batch of 3: {hint} a float tensor of shape (batch,)")
+    if not th.isfinite(reward).all():
+        raise ValueError(f"reward_fn returned non-finite rewards {reward.tolist()} for a batch of the spaces' samples")
+    terminated = termination_fn(obs, actions, next_obs)
+    if not isinstance(terminated, th.Tensor) or terminated.shape != (3,) or terminated.dtype != th.bool:
+        got = f"{type(terminated).__name__} {getattr(terminated, 'shape', '')} {getattr(terminated, 'dtype', '')}"
+        raise ValueError(f"termination_fn returned {got} for a batch of 3: {hint} a bool tensor of shape (batch,)")
+
+
+CRITIC_STATS = ("critic_loss", "hinge_loss", "gradient_penalty", "w1_estimate")
+
+
+def check_finite_stats(stats: dict[str, float], generation: int) -> None:
+    """
+    :param stats: The statistics of one model-imitation update
+    :param generation: The current generation, for the message
+    :raises FloatingPointError: If a statistic is NaN or infinite, naming the model (critic or transition) that produced it
+    """
+    bad = sorted(key for key, value in stats.items() if not np.isfinite(value))
+    if bad:
+        part = "critic" if any(key in CRITIC_STATS for key in bad) else "transition"
+        raise FloatingPointError(
+            f"The {part} model produced non-finite values ({', '.join(bad)}) at generation {generation}. "
+            "Training stopped rather than continue on NaN: lower model_learning_rate / critic_learning_rate or eta."
+        )

@@ -71,3 +71,19 @@ def test_keyboard_interrupt_leaves_a_usable_agent(tiny, tmp_path):
     agent.learn(200, reset_num_timesteps=False)  # and training goes on from there
     assert agent.num_timesteps == 500
     assert MIAgent.load(tmp_path / "interrupted.zip").num_timesteps == 300
+
+
+def test_non_finite_model_stops_training_naming_the_part(tiny):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny)
+    with th.no_grad():
+        agent.critic.net[0].weight.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match=r"The critic model produced non-finite values .* at generation 1"):
+        agent.learn(400)
+
+
+def test_non_finite_policy_stops_training(tiny):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny)
+    with th.no_grad():
+        agent.policy.action_net.weight.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match="policy produced non-finite actions at generation 0, step 0"):
+        agent.learn(400)

@@ -149,4 +149,5 @@ def test_user_reward_and_termination_fns(tiny):
 
     agent = MIAgent("MlpPolicy", "Pendulum-v1", reward_fn=reward_fn, termination_fn=termination_fn, seed=0, **tiny)
     agent.learn(200)
-    assert agent.learned_fns is None and calls and set(calls) == {tiny["n_dream_envs"]}
+    # called once on a batch of 3 at construction (the output check), then on every batched dream step
+    assert agent.learned_fns is None and calls[0] == 3 and set(calls[1:]) == {tiny["n_dream_envs"]}

@@ -1,7 +1,10 @@
 """save / load / resume of everything MIAgent learns (cf. sb3-contrib's tests/test_save_load.py)."""
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch as th
 
 from sb3_mi import MIAgent
@@ -45,3 +48,36 @@ def test_buffer_size_caps_real_data(tiny):
     assert len(agent.real_data) == 300
     assert [g.index for g in agent.real_data.generations] == [1, 2]
     assert len(agent.real_data.generations[0]) == 100  # the oldest chunk lost its oldest half
+
+
+def test_save_is_atomic(tiny, tmp_path, monkeypatch):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny)
+    agent.save(tmp_path / "mi")
+    before = (tmp_path / "mi.zip").read_bytes()
+
+    import stable_baselines3.common.base_class as base_class
+
+    def crash_midway(save_path, data=None, params=None, pytorch_variables=None, verbose=0):
+        with open(save_path, "wb") as file:
+            file.write(b"half a zip")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(base_class, "save_to_zip_file", crash_midway)
+    with pytest.raises(OSError, match="disk full"):
+        agent.save(tmp_path / "mi.zip")
+    assert (tmp_path / "mi.zip").read_bytes() == before  # the old save is intact
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mi.zip"]  # and no partial file is left
+
+
+def test_a_zip_saved_by_version_0_1_0_loads():
+    # tests/data/mi_v0.1.0_pendulum.zip was saved by sb3-mi 0.1.0 (TINY settings, 400 real steps, seed 0);
+    # a later version must keep loading it
+    path = Path(__file__).parent / "data" / "mi_v0.1.0_pendulum.zip"
+    agent = MIAgent.load(path)
+    assert agent.num_timesteps == 400 and agent.generation == 2 and len(agent.policy_queue) == 2
+    action, _ = agent.predict(np.zeros(3, dtype=np.float32), deterministic=True)
+    assert action.shape == (1,)
+    env = agent.make_dream_env()
+    agent.load_replay_buffer(path.with_suffix(".real.pkl"))
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)

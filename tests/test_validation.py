@@ -54,3 +54,44 @@ def test_vec_normalize_obs_is_refused():
 def test_inconsistent_settings_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
         MIAgent("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+def test_unknown_env_id_is_refused():
+    with pytest.raises(gym.error.Error, match="NoSuchEnv"):
+        MIAgent("MlpPolicy", "NoSuchEnv-v0")
+
+
+@pytest.mark.parametrize(
+    "space", [gym.spaces.MultiDiscrete([3, 3]), gym.spaces.Dict({"x": gym.spaces.Box(-1, 1, (2,), np.float32)})]
+)
+def test_other_spaces_are_refused(space):
+    class Env(gym.Env):
+        observation_space = space if isinstance(space, gym.spaces.Dict) else gym.spaces.Box(-1, 1, (2,), np.float32)
+        action_space = space if not isinstance(space, gym.spaces.Dict) else gym.spaces.Box(-1, 1, (1,), np.float32)
+
+        def reset(self, *, seed=None, options=None):
+            return self.observation_space.sample(), {}
+
+        def step(self, action):
+            return self.observation_space.sample(), 0.0, False, False, {}
+
+    with pytest.raises(ValueError, match=r"Box|MultiInputPolicy"):
+        MIAgent("MlpPolicy", Env())
+
+
+@pytest.mark.parametrize(
+    ("fns", "match"),
+    [
+        (dict(reward_fn=lambda s, a, s2: s2[:, :2]), "reward_fn returned Tensor torch.Size\\(\\[3, 2\\]\\)"),
+        (dict(reward_fn=lambda s, a, s2: s2[:, 0].numpy()), "reward_fn returned ndarray"),
+        (dict(reward_fn=lambda s, a, s2: s2[:, 0] / 0.0), "non-finite rewards"),
+        (dict(termination_fn=lambda s, a, s2: s2[:, 0] > 0.5, reward_fn=None), None),
+        (dict(termination_fn=lambda s, a, s2: (s2[:, 0] > 0.5).float()), "termination_fn returned Tensor .* torch.float"),
+    ],
+)
+def test_bad_reward_and_termination_fns_are_refused_at_construction(fns, match):
+    if match is None:  # a correct one passes
+        MIAgent("MlpPolicy", "Pendulum-v1", **fns)
+        return
+    with pytest.raises(ValueError, match=match):
+        MIAgent("MlpPolicy", "Pendulum-v1", **fns)

@@ -1,6 +1,7 @@
 """The Gaussian transition model T_phi(s' | s, a) = N(mu_phi(s, a), Sigma_phi(s, a)) of the paper."""
 
 import copy
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -150,7 +151,8 @@ class GaussianTransition(nn.Module):
             The log-density of s' itself differs by the constant -sum(log sigma_n), which cancels in the PPO ratio.
         """
         mean, log_std = self(obs, action)
-        return th.distributions.Normal(mean, log_std.exp()).log_prob(normalized_delta).sum(dim=-1)
+        z = (normalized_delta - mean) / log_std.exp()
+        return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
 
     def l2_loss(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
         """
