@@ -124,7 +124,9 @@ class GaussianTransition(nn.Module):
             buffer of the network has changed since the last call (torch's in-place version counters tell), so the dream's
             many forward passes skip the per-call weight normalisation of the parametrisation
         """
-        key = tuple((id(t), t._version) for t in self.net.state_dict(keep_vars=True).values())
+        if "tensors" not in self._inference:  # the net's parameters and buffers (spectral norm's u, v): updated in place
+            self._inference["tensors"] = [*self.net.parameters(), *self.net.buffers()]
+        key = tuple(t._version for t in self._inference["tensors"])
         if self._inference.get("key") != key:
             layers = []
             with th.no_grad():
