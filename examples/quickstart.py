@@ -5,7 +5,7 @@ MI learns a model of the env from the real transitions it collects (matching the
 multi-step rollouts to the real ones with a WGAN) and trains a TRPO policy inside that model. ``learn`` counts REAL
 env steps only: the steps taken in the model are free.
 
-    python examples/quickstart.py                    # 5000 real steps, then 10 evaluation episodes
+    python examples/quickstart.py                    # 10000 real steps, then 10 evaluation episodes
     python examples/quickstart.py --timesteps 10000 --seed 1
 """
 
@@ -25,7 +25,7 @@ from sb3_mi import MIAgent
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="InvertedPendulum-v5", help="gymnasium id (settings: its mi.yml entry)")
-    parser.add_argument("--timesteps", type=int, default=5000, help="real env steps to train for")
+    parser.add_argument("--timesteps", type=int, default=10_000, help="real env steps to train for")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n-eval-episodes", type=int, default=10, help="deterministic evaluation episodes")
     parser.add_argument("--tiny", action="store_true", help="tiny networks and updates (smoke test)")

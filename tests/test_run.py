@@ -79,8 +79,13 @@ def test_user_callbacks_run_on_real_steps(tiny, tmp_path):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny).learn(400, callback=[eval_cb, ckpt_cb])
     assert len(np.load(tmp_path / "evaluations.npz")["timesteps"]) == 2
     assert sorted(p.name for p in tmp_path.glob("mi_*_steps.zip")) == ["mi_200_steps.zip", "mi_400_steps.zip"]
-    assert MIAgent.load(tmp_path / "mi_200_steps.zip").num_timesteps == 200
     assert agent.num_timesteps == 400
+    # a checkpoint taken during MI training loads and training resumes from it
+    resumed = MIAgent.load(tmp_path / "mi_200_steps.zip", env=gym.make("Pendulum-v1"))
+    # (taken on the last real step of generation 0's collection, before that generation was pushed)
+    assert resumed.num_timesteps == 200 and resumed.generation == 0
+    resumed.learn(200, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 400 and resumed.generation == 1 and len(resumed.real_data) == 200
 
 
 def test_callback_can_stop_training(tiny):
