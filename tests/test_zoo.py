@@ -93,7 +93,7 @@ def test_train_enjoy_mi(tmp_path: Path) -> None:
     logs = tmp_path / "logs"
     out = run_zoo(
         "train", "--algo", "mi", "--env", "Pendulum-v1", "-n", "400", "-f", str(logs), "--seed", "1",
-        "--eval-freq", "200", "--eval-episodes", "1", "-tb", str(tmp_path / "tb"), "-conf", "sb3_mi.zoo_hyperparams",
+        "--eval-freq", "200", "--eval-episodes", "2", "-tb", str(tmp_path / "tb"), "-conf", "sb3_mi.zoo_hyperparams",
         "--save-freq", "200", "-P", "-params", *TINY_MI,
         cwd=tmp_path,
     )  # fmt: skip
@@ -108,6 +108,11 @@ def test_train_enjoy_mi(tmp_path: Path) -> None:
     assert model.num_timesteps == 400
     out = run_zoo("enjoy", "--algo", "mi", "--env", "Pendulum-v1", "-f", str(logs), "--no-render", "-n", "250", cwd=tmp_path)
     assert "Episode Reward" in out.stdout
+    # the zoo's own plot scripts read MI's logs like any other algorithm's
+    plots = [sys.executable, "-m", "rl_zoo3.plots.all_plots", "--algo", "mi", "--env", "Pendulum-v1", "-f", str(logs)]
+    out = subprocess.run([*plots, "--no-display", "-o", str(tmp_path / "all")], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "Pendulum-v1" in out.stdout and (tmp_path / "all.pkl").is_file()
 
 
 def test_optimize_mi(tmp_path: Path) -> None:
