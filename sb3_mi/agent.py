@@ -71,6 +71,8 @@ class MIAgent(BaseAlgorithm):
     :param model_loss: "wgan" (Model Imitation) or "l2" (ablation: the same model trained by the L2 loss alone)
     :param n_dream_envs: Dream episodes stepped together (one batched forward per step)
     :param dream_horizon: Length of the policy's dream episodes
+    :param dream_initial_fraction: Fraction of dream episodes that start from real episodes' initial states (the rest
+        start from any real state)
     :param model_batch_size: Synthetic rollouts per queued policy in one model update
     :param model_learning_rate: Adam learning rate of the transition model
     :param critic_learning_rate: Adam learning rate of the WGAN critic
@@ -128,6 +130,7 @@ class MIAgent(BaseAlgorithm):
         model_loss: str = "wgan",
         n_dream_envs: int = 16,
         dream_horizon: int = 200,
+        dream_initial_fraction: float = 0.0,
         model_batch_size: int = 64,
         model_learning_rate: float = 3e-4,
         critic_learning_rate: float = 1e-4,
@@ -180,6 +183,7 @@ class MIAgent(BaseAlgorithm):
         self.horizon, self.n_queue, self.sigma_min, self.sigma_max = horizon, n_queue, sigma_min, sigma_max
         self.delta, self.lambda_gp, self.ent_coef, self.eta, self.model_loss = delta, lambda_gp, ent_coef, eta, model_loss
         self.n_dream_envs, self.dream_horizon, self.model_batch_size = n_dream_envs, dream_horizon, model_batch_size
+        self.dream_initial_fraction = dream_initial_fraction
         self.model_learning_rate, self.critic_learning_rate = model_learning_rate, critic_learning_rate
         self.model_ppo_epochs, self.model_clip_range = model_ppo_epochs, model_clip_range
         self.model_normalize_advantage, self.model_max_grad_norm = model_normalize_advantage, model_max_grad_norm
@@ -230,6 +234,8 @@ class MIAgent(BaseAlgorithm):
             self.action_space,
             self.observation_space,
             self.state_clip,
+            self.real_data.initial_obs,
+            self.dream_initial_fraction,
         )
         self.dream_env = DreamVecEnv(
             self.dynamics, self.n_dream_envs, self.observation_space, self.action_space, self.dream_horizon, self.seed
@@ -412,7 +418,7 @@ class MIAgent(BaseAlgorithm):
         if not isinstance(data, RealTransitions):
             raise ValueError(f"{path} holds a {type(data).__name__}, not the RealTransitions of an MIAgent")
         self.real_data = data
-        self.dynamics.start_states = data.all_obs
+        self.dynamics.start_states, self.dynamics.initial_states = data.all_obs, data.initial_obs
 
     def _excluded_save_params(self) -> list[str]:
         return [

@@ -22,14 +22,16 @@ class Generation:
     next_obs: th.Tensor
     terminated: th.Tensor
     steps_to_end: th.Tensor
+    episode_starts: th.Tensor | None = None  # True where obs is the first state of an episode
 
     def __len__(self) -> int:
         return self.obs.shape[0]
 
     def trim_front(self, n: int) -> None:
         """Forget the oldest ``n`` transitions of this chunk."""
-        for name in ("obs", "actions", "rewards", "next_obs", "terminated", "steps_to_end"):
-            setattr(self, name, getattr(self, name)[n:])
+        for name in ("obs", "actions", "rewards", "next_obs", "terminated", "steps_to_end", "episode_starts"):
+            if getattr(self, name, None) is not None:
+                setattr(self, name, getattr(self, name)[n:])
 
 
 def steps_to_end(ends: np.ndarray) -> np.ndarray:
@@ -60,6 +62,7 @@ class RealTransitions:
         self.device = th.device(device)
         self.generations: list[Generation] = []
         self._all_obs: th.Tensor | None = None
+        self._initial_obs: th.Tensor | None = None
 
     def __len__(self) -> int:
         return sum(len(chunk) for chunk in self.generations)
@@ -73,10 +76,12 @@ class RealTransitions:
         next_obs: np.ndarray,
         terminated: np.ndarray,
         truncated: np.ndarray,
+        episode_starts: np.ndarray | None = None,
     ) -> Generation:
         """
         Store the chunk of generation ``index``. Arrays are time-major, shape (n_steps, n_envs, ...), as a VecEnv yields them;
-        ``next_obs`` holds the true last observation where an episode ended (not the reset one).
+        ``next_obs`` holds the true last observation where an episode ended (not the reset one); ``episode_starts`` flags
+        the observations that began an episode.
 
         :return: The stored generation
         """
@@ -95,10 +100,11 @@ class RealTransitions:
             next_obs=th.as_tensor(env_major(next_obs), device=self.device),
             terminated=th.as_tensor(env_major(terminated), device=self.device),
             steps_to_end=th.as_tensor(steps_to_end(env_major(ends)), device=self.device),
+            episode_starts=None if episode_starts is None else th.as_tensor(env_major(episode_starts), device=self.device),
         )
         self.generations.append(chunk)
         self._enforce_cap()
-        self._all_obs = None
+        self._all_obs = self._initial_obs = None
         return chunk
 
     def _enforce_cap(self) -> None:
@@ -121,6 +127,13 @@ class RealTransitions:
         if self._all_obs is None:
             self._all_obs = th.cat([chunk.obs for chunk in self.generations]) if self.generations else th.empty(0)
         return self._all_obs
+
+    def initial_obs(self) -> th.Tensor:
+        """:return: Every stored real state that began an episode, shape (n, obs_dim)"""
+        if getattr(self, "_initial_obs", None) is None:
+            starts = [c.obs[c.episode_starts] for c in self.generations if getattr(c, "episode_starts", None) is not None]
+            self._initial_obs = th.cat(starts) if starts else th.empty(0)
+        return self._initial_obs
 
     def sample_segments(
         self, chunk: Generation, n: int, horizon: int, generator: th.Generator | None = None

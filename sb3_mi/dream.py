@@ -34,6 +34,9 @@ class DreamDynamics:
     :param observation_space: The real env's observation space (dream states are clipped to its bounds)
     :param state_clip: Dream states are also clipped to [min - c * range, max + c * range] of the real start states, so a
         model that runs away cannot feed the policy unbounded values; None disables this second clip
+    :param initial_states: A callable giving the real states that began an episode
+    :param initial_fraction: Fraction of dream episodes started from those initial states rather than from any real
+        state (tasks whose hard part is the start, like Pendulum's swing-up, see too few of them among all states)
     """
 
     def __init__(
@@ -45,8 +48,11 @@ class DreamDynamics:
         action_space: spaces.Box,
         observation_space: spaces.Box,
         state_clip: float | None = 1.0,
+        initial_states: Callable[[], th.Tensor] | None = None,
+        initial_fraction: float = 0.0,
     ) -> None:
         self.transition, self.start_states = transition, start_states
+        self.initial_states, self.initial_fraction = initial_states, initial_fraction
         self.obs_low = th.as_tensor(observation_space.low, dtype=th.float64)
         self.obs_high = th.as_tensor(observation_space.high, dtype=th.float64)
         self.reward_fn, self.termination_fn = reward_fn, termination_fn
@@ -65,7 +71,11 @@ class DreamDynamics:
                 "The dream env has no start states: it starts its episodes from real states, and no real data has "
                 "been collected yet. Collect real transitions first (MIAgent.learn does so before dreaming)."
             )
-        return states[th.as_tensor(rng.integers(len(states), size=n))]
+        drawn = states[th.as_tensor(rng.integers(len(states), size=n))]
+        if self.initial_fraction > 0 and self.initial_states is not None and len(initial := self.initial_states()) > 0:
+            use = th.as_tensor(rng.random(n) < self.initial_fraction)
+            drawn[use] = initial[th.as_tensor(rng.integers(len(initial), size=int(use.sum())))].to(drawn.dtype)
+        return drawn
 
     def state_bounds(self) -> tuple[th.Tensor, th.Tensor]:
         """:return: The box dream states are clipped to: the observation space, narrowed by ``state_clip``"""

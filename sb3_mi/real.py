@@ -26,7 +26,8 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     assert agent.env is not None and agent._last_obs is not None, "No real env: call set_env() before learn()"
     start, env, n_envs = time.perf_counter(), agent.env, agent.env.num_envs
     n_iters = -(-n_steps // n_envs)
-    record: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "actions", "rewards", "next", "terminated", "truncated")}
+    keys = ("obs", "actions", "rewards", "next", "terminated", "truncated", "episode_starts")
+    record: dict[str, list[np.ndarray]] = {k: [] for k in keys}
     agent.policy.set_training_mode(False)
     callback.on_rollout_start()
     continue_training = True
@@ -56,7 +57,15 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
                 f"step {step} of its collection ({agent.num_timesteps} real steps in all). MIAgent cannot learn a "
                 "model from NaN/inf states: check the env, or wrap it to end the episode on such states."
             )
-        values = (agent._last_obs, clipped_actions, rewards, next_obs, dones & ~truncated, truncated)
+        values = (
+            agent._last_obs,
+            clipped_actions,
+            rewards,
+            next_obs,
+            dones & ~truncated,
+            truncated,
+            agent._last_episode_starts,
+        )
         for key, value in zip(record, values, strict=True):
             record[key].append(np.array(value, copy=True))
         callback.update_locals(locals())

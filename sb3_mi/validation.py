@@ -30,6 +30,8 @@ def validate_settings(agent: Any) -> None:
     for name in ("eta", "lambda_gp", "delta", "ent_coef"):
         if getattr(agent, name) < 0:
             raise ValueError(f"{name} must be >= 0, got {getattr(agent, name)}")
+    if not 0.0 <= agent.dream_initial_fraction <= 1.0:
+        raise ValueError(f"dream_initial_fraction must be in [0, 1], got {agent.dream_initial_fraction}")
     if agent.state_clip is not None and agent.state_clip < 0:
         raise ValueError(f"state_clip must be >= 0 or None, got {agent.state_clip}")
     for name in ("reward_fn", "termination_fn"):

@@ -88,3 +88,13 @@ def test_other_algorithms_train_in_the_dream(trained_agent, algo):
     kwargs = dict(n_steps=32, batch_size=16) if algo is PPO else dict(learning_starts=10, batch_size=16)
     model = algo("MlpPolicy", env, policy_kwargs=dict(net_arch=[16]), seed=0, **kwargs).learn(64)
     assert model.num_timesteps >= 64
+
+
+def test_dream_can_start_from_initial_states(tiny):
+    agent = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=0, dream_initial_fraction=1.0, **tiny).learn(200)
+    initial = agent.real_data.initial_obs()
+    chunk = agent.real_data.generations[0]
+    assert len(initial) == int(chunk.episode_starts.sum()) >= 2  # a random policy ends episodes within tens of steps
+    obs = agent.dream_env.reset()
+    # every dream episode starts from one of the real initial states
+    assert all(any(np.array_equal(o, i) for i in initial.numpy()) for o in obs)
