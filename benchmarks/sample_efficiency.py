@@ -99,6 +99,11 @@ class ZooConfig:
         return rl_zoo3.ALGOS[self.algo](env=env, seed=seed, verbose=0, device="cpu", **kwargs)
 
 
+# Labels of the sweep that are a zoo algorithm with fixed settings: "mi-l2" is the l2-only ablation of MI (the same
+# network, data and settings from mi.yml, model_loss="l2"), so its rows stand beside "mi"'s under their own name
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {"mi-l2": ("mi", {"model_loss": "l2"})}
+
+
 def load_zoo_config(algo: str, env_id: str, overrides: dict[str, Any] | None = None, seed: int = 0) -> ZooConfig:
     """
     :param algo: Zoo algorithm name; read from this package's ``<algo>.yml`` if it ships one, else from rl-zoo3's
@@ -202,7 +207,8 @@ def run_seed(
     :param ckpt_dir: Folder of the checkpoints (default: ``<out folder>/ckpt``)
     :return: The number of rows appended
     """
-    config = load_zoo_config(algo, env_id, overrides, seed)
+    zoo_algo, variant = VARIANTS.get(algo, (algo, {}))
+    config = load_zoo_config(zoo_algo, env_id, {**variant, **(overrides or {})}, seed)
     name = f"{algo} seed {seed}"
     done = {int(r["budget"]): r for r in load_rows(out) if (r["env"], r["algo"], int(r["seed"])) == (env_id, algo, seed)}
     if any(r["hyperparameters"] != config.hyperparams for r in done.values()):
@@ -276,7 +282,7 @@ def main(argv: list[str] | None = None) -> None:
     formatter = type("Formatter", (argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter), {})
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=formatter)
     parser.add_argument("--env", default="InvertedPendulum-v5", help="gymnasium id")
-    parser.add_argument("--algos", nargs="+", default=["mi", "trpo", "ppo"], help="zoo algorithm names")
+    parser.add_argument("--algos", nargs="+", default=["mi", "trpo", "ppo"], help="zoo algorithms; mi-l2: l2 ablation")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="run seeds (evaluation: seed + 10000)")
     parser.add_argument("--budgets", nargs="+", type=int, default=[5000, 10000, 20000, 50000, 100000], help="real steps")
     parser.add_argument("--out", type=Path, default=None, help="JSON-lines file; None: benchmarks/results/<env>.jsonl")
@@ -294,7 +300,8 @@ def main(argv: list[str] | None = None) -> None:
         th.set_num_threads(args.torch_threads)
         overrides = parse_overrides(args.hyperparams, args.algos)
         for algo in args.algos:
-            overrides[algo] = {**(TINY.get(algo, {}) if args.tiny else {}), **overrides[algo]}
+            tiny = TINY.get(VARIANTS.get(algo, (algo, {}))[0], {}) if args.tiny else {}
+            overrides[algo] = {**tiny, **overrides[algo]}
             for seed in args.seeds:
                 run_seed(args.env, algo, seed, args.budgets, out, args.n_eval_episodes, overrides[algo], args.ckpt_dir)
     rows = [row for row in load_rows(out) if row["env"] == args.env]
