@@ -95,6 +95,9 @@ HalfCheetah-v5:
   horizon: 20
   ent_coef: !!float 1e-7
 
+# dream_initial_fraction (not in the paper): half the dream episodes start from real initial states (hanging down), so
+# the policy keeps practising the swing-up. Measured here, seeds 0-2, mean return at 2k / 5k / 10k real steps:
+# -304 / -371 / -579 without it, -406 / -193 / -270 with it (docs/BENCHMARKS.md).
 Pendulum-v1:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
@@ -104,6 +107,7 @@ Pendulum-v1:
   n_policy: 10
   horizon: 20
   ent_coef: !!float 1e-5
+  dream_initial_fraction: 0.5
 
 Reacher-v5:
   n_timesteps: !!float 5e4
