@@ -98,10 +98,10 @@ class DreamDynamics:
         :param actions: Actions (batch, act_dim), clipped here to the action space
         :return: Next states, rewards (float32) and terminations (bool)
         """
-        actions = th.max(th.min(actions.to(self.action_low.dtype), self.action_high), self.action_low).to(obs.dtype)
+        actions = th.clamp(actions.to(self.action_low.dtype), self.action_low, self.action_high).to(obs.dtype)
         next_obs = self.transition.predict_mean(obs, actions)
         low, high = self.state_bounds()
-        clipped = th.max(th.min(next_obs, high.to(obs.dtype)), low.to(obs.dtype))
+        clipped = th.clamp(next_obs, low.to(obs.dtype), high.to(obs.dtype))
         self.n_clipped += int((clipped != next_obs).any(dim=-1).sum())
         next_obs = clipped
         rewards = self.reward_fn(obs, actions, next_obs).reshape(-1).float()

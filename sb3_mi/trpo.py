@@ -46,7 +46,7 @@ class MITRPO(TRPO):
         half_range = th.as_tensor((self.action_space.high - self.action_space.low) / 2, dtype=log_std.dtype)
         low, high = th.log(self.sigma_min * half_range), th.log(self.sigma_max * half_range)
         with th.no_grad():
-            log_std.copy_(th.max(th.min(log_std, high), low))
+            log_std.copy_(th.clamp(log_std, low, high))
 
     def _compute_actor_grad(self, kl_div: th.Tensor, policy_objective: th.Tensor) -> Any:
         # sb3-contrib's train() built the current distribution through self.policy.get_distribution, which keeps it

@@ -70,7 +70,7 @@ def synthetic_rollouts(
     alive = th.ones(start_obs.shape[0], dtype=th.bool, device=start_obs.device)
     for step in range(horizon):
         actions = policy.get_distribution(obs.float()).sample()
-        actions = th.max(th.min(actions, action_high), action_low).to(start_obs.dtype)
+        actions = th.clamp(actions, action_low, action_high).to(start_obs.dtype)
         next_obs, delta = transition.sample(obs, actions)
         valid = alive & (step < lengths)
         (
@@ -285,23 +285,25 @@ class ModelImitation(nn.Module):
         valid = fake.valid
         flat = lambda x: x.flatten(0, 1)[valid.flatten()]  # noqa: E731
         obs, actions, deltas = flat(fake.obs), flat(fake.actions), flat(fake.deltas)
+        values = self.values(fake)  # the value net is not touched by the transition's steps: one forward serves both uses
         with th.no_grad():
             rewards = self.critic(Critic.features(self.transition, fake.obs, fake.actions, fake.next_obs).flatten(0, 1))
             rewards = rewards.view(valid.shape)
-            values = self.values(fake)
-            advantages_all = gae(rewards, values, valid, self.gamma, self.gae_lambda)
-            returns = (advantages_all + values)[valid]
+            advantages_all = gae(rewards, values.detach(), valid, self.gamma, self.gae_lambda)
+            returns = (advantages_all + values.detach())[valid]
             advantages = advantages_all[valid]
             if self.normalize_advantage:
                 advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-            old_log_prob = self.transition.log_prob(obs, actions, deltas)
+        old_log_prob = None
         for _ in range(self.n_ppo_epochs):
             log_prob = self.transition.log_prob(obs, actions, deltas)
+            if old_log_prob is None:  # T_phi_old: the model as it sampled, i.e. before its first step on this batch
+                old_log_prob = log_prob.detach()
             ppo = ppo_objective(log_prob, old_log_prob, advantages, self.clip_range)
             l2 = self.transition.l2_loss(real_obs, real_actions, real_next)
             loss = transition_loss(ppo, l2, self.eta)
             self._step_transition(loss)
-        value_loss = (self.values(fake)[valid] - returns).pow(2).mean()
+        value_loss = (values[valid] - returns).pow(2).mean()
         self.value_optimizer.zero_grad()
         value_loss.backward()
         self.value_optimizer.step()
