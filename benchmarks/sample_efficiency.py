@@ -24,6 +24,7 @@ import io
 import json
 import os
 import platform
+import resource
 import time
 from dataclasses import dataclass, field
 from importlib import metadata
@@ -243,6 +244,8 @@ def run_seed(
                 mean_return=mean, std_return=std, n_eval_episodes=n_eval_episodes, wall_time_s=round(wall, 2),
                 eval_time_s=round(time.perf_counter() - start, 2), machine=machine_info(), versions=package_versions(),
                 hyperparameters=config.hyperparams, time=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),  # of the process so far
+                timings_s={k: round(v, 1) for k, v in getattr(model, "timings", {}).items()},  # MI: where the time went
             )  # fmt: skip
             out.parent.mkdir(parents=True, exist_ok=True)
             with open(out, "a") as f:

@@ -9,12 +9,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from torch import nn
+from torch.nn.utils import parametrize
 
 from sb3_mi.data import Generation, RealTransitions
 from sb3_mi.dynamics.critic import Critic, gradient_penalty, hinge_loss, wasserstein_estimate
-from sb3_mi.dynamics.transition import GaussianTransition, mlp
+from sb3_mi.dynamics.transition import GaussianTransition, gaussian_log_prob, l2_distance, mlp
 
 TerminationFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
 
@@ -38,6 +40,19 @@ def real_segments(chunk: Generation, starts: th.Tensor, lengths: th.Tensor, hori
     steps = th.arange(horizon, device=starts.device)
     index = (starts[:, None] + steps[None, :]).clamp(max=len(chunk) - 1)
     return Segments(chunk.obs[index], chunk.actions[index], chunk.next_obs[index], steps[None, :] < lengths[:, None])
+
+
+def sample_actions(policy: BasePolicy, obs: th.Tensor) -> th.Tensor:
+    """
+    :return: a ~ pi(. | s) for a batch of float32 states. For SB3's diagonal-Gaussian actor-critic policies the
+        Gaussian is sampled directly (mean + std * noise, the same law as ``get_distribution(obs).sample()``), which skips
+        building and validating a ``torch.distributions.Normal`` at every rollout step
+    """
+    if isinstance(policy, ActorCriticPolicy) and isinstance(policy.action_dist, DiagGaussianDistribution):
+        features = BasePolicy.extract_features(policy, obs, policy.pi_features_extractor)
+        mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
+        return mean + policy.log_std.exp() * th.randn_like(mean)
+    return policy.get_distribution(obs).sample()
 
 
 @th.no_grad()
@@ -68,20 +83,21 @@ def synthetic_rollouts(
     obs_seq, act_seq, next_seq, delta_seq, valid_seq = [], [], [], [], []
     obs = start_obs
     alive = th.ones(start_obs.shape[0], dtype=th.bool, device=start_obs.device)
-    for step in range(horizon):
-        actions = policy.get_distribution(obs.float()).sample()
-        actions = th.clamp(actions, action_low, action_high).to(start_obs.dtype)
-        next_obs, delta = transition.sample(obs, actions)
-        valid = alive & (step < lengths)
-        (
-            obs_seq.append(obs),
-            act_seq.append(actions),
-            next_seq.append(next_obs),
-            delta_seq.append(delta),
-            valid_seq.append(valid),
-        )
-        alive = alive & ~termination_fn(obs, actions, next_obs).bool()
-        obs = next_obs
+    with parametrize.cached():  # the model does not change during a rollout: one spectral normalisation, not one a step
+        for step in range(horizon):
+            actions = sample_actions(policy, obs.float())
+            actions = th.clamp(actions, action_low, action_high).to(start_obs.dtype)
+            next_obs, delta = transition.sample(obs, actions)
+            valid = alive & (step < lengths)
+            (
+                obs_seq.append(obs),
+                act_seq.append(actions),
+                next_seq.append(next_obs),
+                delta_seq.append(delta),
+                valid_seq.append(valid),
+            )
+            alive = alive & ~termination_fn(obs, actions, next_obs).bool()
+            obs = next_obs
     stack = lambda seq: th.stack(seq, dim=1)  # noqa: E731
     return Segments(stack(obs_seq), stack(act_seq), stack(next_seq), stack(valid_seq), deltas=stack(delta_seq))
 
@@ -294,13 +310,17 @@ class ModelImitation(nn.Module):
             advantages = advantages_all[valid]
             if self.normalize_advantage:
                 advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        # one forward a PPO epoch serves both terms: the synthetic rows give log T_phi, the real rows the L2 loss
+        n_fake, real_delta = len(obs), self.transition.normalized_delta(real_obs, real_next)
+        both_obs, both_actions = th.cat([obs, real_obs.to(obs.dtype)]), th.cat([actions, real_actions.to(actions.dtype)])
         old_log_prob = None
         for _ in range(self.n_ppo_epochs):
-            log_prob = self.transition.log_prob(obs, actions, deltas)
+            mean, log_std = self.transition(both_obs, both_actions)
+            log_prob = gaussian_log_prob(mean[:n_fake], log_std[:n_fake], deltas)
             if old_log_prob is None:  # T_phi_old: the model as it sampled, i.e. before its first step on this batch
                 old_log_prob = log_prob.detach()
             ppo = ppo_objective(log_prob, old_log_prob, advantages, self.clip_range)
-            l2 = self.transition.l2_loss(real_obs, real_actions, real_next)
+            l2 = l2_distance(mean[n_fake:], real_delta)
             loss = transition_loss(ppo, l2, self.eta)
             self._step_transition(loss)
         value_loss = (values[valid] - returns).pow(2).mean()

@@ -36,6 +36,17 @@ def mlp(in_dim: int, out_dim: int, net_arch: Sequence[int], activation: type[nn.
     return nn.Sequential(*layers)
 
 
+def gaussian_log_prob(mean: th.Tensor, log_std: th.Tensor, value: th.Tensor) -> th.Tensor:
+    """:return: The log-density of ``value`` under N(mean, diag(exp(log_std))^2), summed over the last dimension"""
+    z = (value - mean) / log_std.exp()
+    return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
+
+
+def l2_distance(mean: th.Tensor, target: th.Tensor) -> th.Tensor:
+    """:return: The mean over the batch of ||mean - target||_2 (the L_l2 of Eq. (tloss), see ``GaussianTransition.l2_loss``)"""
+    return (mean - target).norm(dim=-1).mean()
+
+
 class GaussianTransition(nn.Module):
     """
     Gaussian transition model. The network reads the normalised state (s - mu_n) / sigma_n and the action
@@ -152,9 +163,7 @@ class GaussianTransition(nn.Module):
         :return: log T_phi of the given normalised deltas, summed over state dimensions, shape (batch,).
             The log-density of s' itself differs by the constant -sum(log sigma_n), which cancels in the PPO ratio.
         """
-        mean, log_std = self(obs, action)
-        z = (normalized_delta - mean) / log_std.exp()
-        return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
+        return gaussian_log_prob(*self(obs, action), normalized_delta)
 
     def l2_loss(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
         """
@@ -169,4 +178,4 @@ class GaussianTransition(nn.Module):
         :return: Scalar loss
         """
         mean, _ = self(obs, action)
-        return (mean - self.normalized_delta(obs, next_obs)).norm(dim=-1).mean()
+        return l2_distance(mean, self.normalized_delta(obs, next_obs))
