@@ -77,16 +77,16 @@ class DreamDynamics:
             drawn[use] = initial[th.as_tensor(rng.integers(len(initial), size=int(use.sum())))].to(drawn.dtype)
         return drawn
 
-    def state_bounds(self) -> tuple[th.Tensor, th.Tensor]:
-        """:return: The box dream states are clipped to: the observation space, narrowed by ``state_clip``"""
+    def state_bounds(self, dtype: th.dtype = th.float64) -> tuple[th.Tensor, th.Tensor]:
+        """:return: The box dream states are clipped to (in ``dtype``): the observation space, narrowed by ``state_clip``"""
         states = self.start_states()
-        if self._bounds is None or self._bounds_for is not states:
+        if self._bounds is None or self._bounds_for is not states or self._bounds[0].dtype != dtype:
             low, high = self.obs_low, self.obs_high
             if self.state_clip is not None:
                 data_low, data_high = states.min(dim=0).values.double(), states.max(dim=0).values.double()
                 margin = self.state_clip * (data_high - data_low)
                 low, high = th.max(low, data_low - margin), th.min(high, data_high + margin)
-            self._bounds, self._bounds_for = (low, high), states
+            self._bounds, self._bounds_for = (low.to(dtype), high.to(dtype)), states
         return self._bounds
 
     @th.no_grad()
@@ -100,8 +100,8 @@ class DreamDynamics:
         """
         actions = th.clamp(actions.to(self.action_low.dtype), self.action_low, self.action_high).to(obs.dtype)
         next_obs = self.transition.predict_mean(obs, actions)
-        low, high = self.state_bounds()
-        clipped = th.clamp(next_obs, low.to(obs.dtype), high.to(obs.dtype))
+        low, high = self.state_bounds(obs.dtype)
+        clipped = th.clamp(next_obs, low, high)
         self.n_clipped += int((clipped != next_obs).any(dim=-1).sum())
         next_obs = clipped
         rewards = self.reward_fn(obs, actions, next_obs).reshape(-1).float()

@@ -129,34 +129,62 @@ class GaussianTransition(nn.Module):
         delta = mean + log_std.exp() * noise
         return self.to_next_obs(obs, delta), delta
 
-    def inference_net(self) -> nn.Sequential:
+    def _inference_state(self) -> dict[str, Any]:
         """
-        :return: A copy of the network with the spectral norms folded into plain weights, rebuilt whenever a parameter or
-            buffer of the network has changed since the last call (torch's in-place version counters tell), so the dream's
-            many forward passes skip the per-call weight normalisation of the parametrisation
+        :return: What the dream's forward passes need, rebuilt whenever a parameter or buffer of the model (weights,
+            spectral norm's u and v, normaliser moments) has changed since the last call (torch's in-place version
+            counters tell): the network with the spectral norms folded into plain weights and only the mean's output
+            rows, and the normaliser as float32 constants, so a dream step skips the parametrisation, the log-std head
+            and the recomputation of sigma_n
         """
-        if "tensors" not in self._inference:  # the net's parameters and buffers (spectral norm's u, v): updated in place
-            self._inference["tensors"] = [*self.net.parameters(), *self.net.buffers()]
+        if "tensors" not in self._inference:  # updated in place by the optimizers and the normaliser: stable identities
+            self._inference["tensors"] = [*self.net.parameters(), *self.net.buffers(), *self.obs_normalizer.buffers()]
         key = tuple(t._version for t in self._inference["tensors"])
         if self._inference.get("key") != key:
-            layers = []
+            layers: list[nn.Module] = []
+            linears = [m for m in self.net if isinstance(m, nn.Linear)]
             with th.no_grad():
                 for module in self.net:
                     if isinstance(module, nn.Linear):  # a parametrised weight is computed (in eval mode: no power step)
-                        plain = nn.Linear(module.in_features, module.out_features, dtype=module.bias.dtype)
-                        plain.weight.copy_(module.weight)
-                        plain.bias.copy_(module.bias)
+                        rows = self.obs_dim if module is linears[-1] else module.out_features
+                        plain = nn.Linear(module.in_features, rows, dtype=module.bias.dtype)
+                        plain.weight.copy_(module.weight[:rows])
+                        plain.bias.copy_(module.bias[:rows])
                         module = plain
-                    layers.append(copy.deepcopy(module) if not isinstance(module, nn.Linear) else module)
-            self._inference.update(key=key, net=nn.Sequential(*layers).eval().requires_grad_(False))
-        return self._inference["net"]
+                    else:
+                        module = copy.deepcopy(module)
+                    layers.append(module)
+                std = self.obs_normalizer.std
+            net = nn.Sequential(*layers).eval().requires_grad_(False)
+            self._inference.update(
+                key=key,
+                net=net,
+                layers=[(m.weight.t(), m.bias) if isinstance(m, nn.Linear) else m.forward for m in net],
+                obs_mean=self.obs_normalizer.mean.float(),
+                inv_std=(1.0 / std).float(),
+                std={th.float64: std, th.float32: std.float()},
+                inv_half_range=1.0 / self.action_half_range,
+            )
+        return self._inference
+
+    def inference_net(self) -> nn.Sequential:
+        """:return: The folded copy of the network the dream uses (mean outputs only), see ``_inference_state``"""
+        return self._inference_state()["net"]
 
     @th.no_grad()
     def predict_mean(self, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
         """:return: s + sigma_n * mu_phi(s, a): the next state the dream env uses (the paper trains the policy on the mean)"""
-        net = self.net if self.training else self.inference_net()
-        mean = net(self.inputs(obs, action))[..., : self.obs_dim]
-        return self.to_next_obs(obs, mean)
+        if self.training:
+            return self.to_next_obs(obs, self.net(self.inputs(obs, action))[..., : self.obs_dim])
+        state = self._inference_state()
+        scaled_obs = (obs.float() - state["obs_mean"]) * state["inv_std"]
+        scaled_action = (action.float() - self.action_center) * state["inv_half_range"]
+        inputs = th.cat([scaled_obs, scaled_action], dim=-1)
+        delta = inputs
+        for layer in state["layers"]:  # the folded net, without nn.Module's per-call dispatch
+            delta = th.addmm(layer[1], delta, layer[0]) if isinstance(layer, tuple) else layer(delta)
+        std = state["std"].get(obs.dtype)
+        return obs + delta * std if std is not None else self.to_next_obs(obs, delta)
 
     def log_prob(self, obs: th.Tensor, action: th.Tensor, normalized_delta: th.Tensor) -> th.Tensor:
         """
