@@ -101,7 +101,8 @@ def test_log_prob_is_gaussian():
     mean, log_std = model(obs, act)
     delta = mean + log_std.exp()  # one std away in every dimension
     expected = (-0.5 - log_std - 0.5 * math.log(2 * math.pi)).sum()
-    assert model.log_prob(obs, act, delta).item() == pytest.approx(expected.item(), rel=1e-5)
+    # float32 terms of order 1 that nearly cancel: compare to float32 precision in absolute terms
+    assert model.log_prob(obs, act, delta).item() == pytest.approx(expected.item(), abs=1e-6)
 
 
 def test_steps_to_end():
