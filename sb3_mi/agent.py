@@ -85,6 +85,8 @@ class MIAgent(BaseAlgorithm):
     :param transition_kwargs: Keywords of :class:`GaussianTransition` (net_arch, spectral_norm, ...)
     :param critic_kwargs: Keywords of :class:`Critic` (net_arch, ...)
     :param state_clip: Dream states are clipped to this multiple of the real states' range beyond it (None: off)
+    :param clip_truncates: A dream episode whose state had to be clipped ends there (truncated), so runaway model
+        states do not feed the policy (see :class:`DreamDynamics`)
     :param buffer_size: Maximum number of real transitions kept (first in, first out)
     :param stats_window_size: Window of the episode statistics in the logs
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
@@ -143,6 +145,7 @@ class MIAgent(BaseAlgorithm):
         transition_kwargs: dict[str, Any] | None = None,
         critic_kwargs: dict[str, Any] | None = None,
         state_clip: float | None = 1.0,
+        clip_truncates: bool = False,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -190,7 +193,7 @@ class MIAgent(BaseAlgorithm):
         self.reward_fn, self.termination_fn = reward_fn, termination_fn
         self.transition_kwargs = transition_kwargs or {}
         self.critic_kwargs = critic_kwargs or {}
-        self.state_clip, self.buffer_size = state_clip, buffer_size
+        self.state_clip, self.clip_truncates, self.buffer_size = state_clip, clip_truncates, buffer_size
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)
@@ -236,6 +239,7 @@ class MIAgent(BaseAlgorithm):
             self.state_clip,
             self.real_data.initial_obs,
             self.dream_initial_fraction,
+            self.clip_truncates,
         )
         self.dream_env = DreamVecEnv(
             self.dynamics, self.n_dream_envs, self.observation_space, self.action_space, self.dream_horizon, self.seed

@@ -37,6 +37,9 @@ class DreamDynamics:
     :param initial_states: A callable giving the real states that began an episode
     :param initial_fraction: Fraction of dream episodes started from those initial states rather than from any real
         state (tasks whose hard part is the start, like Pendulum's swing-up, see too few of them among all states)
+    :param clip_truncates: A dream episode whose state had to be clipped ends there, truncated (the policy's value
+        bootstraps from the clipped state): a model that has run away from the data stops feeding the policy returns
+        it never saw in the real env. False: the episode goes on from the clipped state
     """
 
     def __init__(
@@ -50,8 +53,10 @@ class DreamDynamics:
         state_clip: float | None = 1.0,
         initial_states: Callable[[], th.Tensor] | None = None,
         initial_fraction: float = 0.0,
+        clip_truncates: bool = False,
     ) -> None:
         self.transition, self.start_states = transition, start_states
+        self.clip_truncates = clip_truncates
         self.initial_states, self.initial_fraction = initial_states, initial_fraction
         self.obs_low = th.as_tensor(observation_space.low, dtype=th.float64)
         self.obs_high = th.as_tensor(observation_space.high, dtype=th.float64)
@@ -96,17 +101,20 @@ class DreamDynamics:
 
         :param obs: Current states (batch, obs_dim)
         :param actions: Actions (batch, act_dim), clipped here to the action space
-        :return: Next states, rewards (float32) and terminations (bool)
+        :return: Next states, rewards (float32), terminations (bool) and truncations by the clip (bool; all False unless
+            ``clip_truncates``)
         """
         actions = th.clamp(actions.to(self.action_low.dtype), self.action_low, self.action_high).to(obs.dtype)
         next_obs = self.transition.predict_mean(obs, actions)
         low, high = self.state_bounds(obs.dtype)
         clipped = th.clamp(next_obs, low, high)
-        self.n_clipped += int((clipped != next_obs).any(dim=-1).sum())
+        was_clipped = (clipped != next_obs).any(dim=-1)
+        self.n_clipped += int(was_clipped.sum())
         next_obs = clipped
         rewards = self.reward_fn(obs, actions, next_obs).reshape(-1).float()
         terminated = self.termination_fn(obs, actions, next_obs).reshape(-1).bool()
-        return next_obs, rewards, terminated
+        cut = was_clipped & ~terminated if self.clip_truncates else th.zeros_like(terminated)
+        return next_obs, rewards, terminated, cut
 
 
 class DreamVecEnv(VecEnv):
@@ -161,10 +169,10 @@ class DreamVecEnv(VecEnv):
 
     def step_wait(self) -> VecEnvStepReturn:
         assert self._actions is not None, "step_async must be called before step_wait"
-        next_states, rewards, terminated = self.dynamics.step(self.states, self._actions)
+        next_states, rewards, terminated, cut = self.dynamics.step(self.states, self._actions)
         self.elapsed += 1
         self.returns += rewards.double()
-        truncated = (self.elapsed >= self.max_episode_steps) & ~terminated
+        truncated = ((self.elapsed >= self.max_episode_steps) & ~terminated) | cut
         dones = terminated | truncated
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         next_np = next_states.numpy().astype(self.observation_space.dtype, copy=True)
@@ -232,8 +240,8 @@ class DreamEnv(gym.Env):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         action_t = th.as_tensor(np.asarray(action, dtype=self.action_space.dtype)).reshape(1, -1)
-        self.state, reward, terminated = self.dynamics.step(self.state, action_t)
+        self.state, reward, terminated, cut = self.dynamics.step(self.state, action_t)
         self.elapsed += 1
-        truncated = self.elapsed >= self.max_episode_steps and not bool(terminated[0])
+        truncated = (self.elapsed >= self.max_episode_steps and not bool(terminated[0])) or bool(cut[0])
         obs = self.state[0].numpy().astype(self.observation_space.dtype, copy=True)
         return obs, float(reward[0]), bool(terminated[0]), bool(truncated), {}

@@ -98,3 +98,25 @@ def test_dream_can_start_from_initial_states(tiny):
     obs = agent.dream_env.reset()
     # every dream episode starts from one of the real initial states
     assert all(any(np.array_equal(o, i) for i in initial.numpy()) for o in obs)
+
+
+@pytest.mark.parametrize("clip_truncates", [False, True])
+def test_runaway_dream_states_are_clipped_counted_and_optionally_cut(clip_truncates):
+    from conftest import TINY
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, clip_truncates=clip_truncates, **TINY).learn(200)
+    with th.no_grad():  # a model that runs away: every predicted delta is 1000 state-stds
+        agent.transition.net[-1].bias[: agent.transition.obs_dim] = 1000.0
+    dream: DreamVecEnv = agent.dream_env
+    dream.reset()
+    before = agent.dynamics.n_clipped
+    next_obs, _, dones, infos = dream.step(np.zeros((dream.num_envs, 1), dtype=np.float32))
+    low, high = (bound.numpy() for bound in agent.dynamics.state_bounds())
+    states = np.stack([info.get("terminal_observation", obs) for info, obs in zip(infos, next_obs, strict=True)])
+    assert (states <= high + 1e-6).all() and (states >= low - 1e-6).all()
+    assert np.isclose(states, high, atol=1e-5).any(axis=1).all()  # pinned at the bound, not at 1000 stds
+    assert agent.dynamics.n_clipped - before == dream.num_envs
+    if clip_truncates:
+        assert dones.all() and all(info["TimeLimit.truncated"] for info in infos)
+    else:
+        assert not dones.any()
