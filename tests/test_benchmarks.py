@@ -42,3 +42,20 @@ def test_model_error(tmp_path):
         assert len(errors) == 10 and all(e >= 0 for e in errors)
         assert row["models"][loss]["w1_independent_critic"] >= -0.05
     assert png.stat().st_size > 1000
+
+
+def test_dream_gap(tmp_path):
+    from conftest import TINY as AGENT_TINY
+
+    from sb3_mi import MIAgent
+
+    agent = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=0, **AGENT_TINY).learn(200)
+    agent.save(tmp_path / "ckpt.zip")
+    agent.save_replay_buffer(tmp_path / "ckpt.real.pkl")
+    out = tmp_path / "gap.jsonl"
+    args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "InvertedPendulum-v5", "--horizons", "5", "10"]
+    stdout = run("dream_gap.py", *args, "--n-starts", "4", "--out", str(out), cwd=tmp_path)
+    row = json.loads(out.read_text())
+    assert row["real_steps"] == 200 and set(row["horizons"]) == {"5", "10"} and "H=   5" in stdout
+    for result in row["horizons"].values():  # InvertedPendulum: 1 a step until the pole falls, in both worlds
+        assert 0 < result["real_mean"] <= 10 and 0 < result["dream_mean"] <= 10

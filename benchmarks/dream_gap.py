@@ -1,0 +1,98 @@
+"""
+The dream gap: does the dream tell the policy the truth? From the same real states, the agent's policy is run for H
+steps in the real MuJoCo env (its simulator state set to the stored observation) and in the dream, and the two returns
+are compared. A dream that the policy exploits shows up as a dream return far above the real one, with little
+correlation between the two across start states.
+
+    python benchmarks/dream_gap.py --checkpoint benchmarks/results/ckpt/HalfCheetah-v5_mi_0 --env HalfCheetah-v5
+
+``--checkpoint`` is the path without suffix of an MIAgent zip and its real data (``.zip`` and ``.real.pkl``, as
+benchmarks/sample_efficiency.py writes them after each budget). Works for the MuJoCo envs whose observation is
+``qpos[k:]`` followed by ``qvel`` (HalfCheetah, Hopper, Walker2d, Swimmer, InvertedPendulum).
+"""
+
+import argparse
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+from sb3_mi import MIAgent
+
+
+def set_mujoco_state(env: gym.Env, obs: np.ndarray) -> None:
+    """Put a MuJoCo env in the state of an observation ``qpos[k:] ++ qvel`` (the excluded positions keep their value)."""
+    sim = env.unwrapped
+    n_pos = len(obs) - sim.model.nv
+    if n_pos < 0 or n_pos > sim.model.nq:
+        raise ValueError(f"an observation of size {len(obs)} is not qpos[k:] ++ qvel for {sim.spec.id}")
+    qpos = sim.data.qpos.copy()
+    qpos[sim.model.nq - n_pos :] = obs[:n_pos]
+    sim.set_state(qpos, obs[n_pos:])
+    if not np.allclose(sim._get_obs(), obs):
+        raise ValueError(f"{sim.spec.id}: setting the state did not reproduce the observation")
+
+
+def returns_from(agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: int, deterministic: bool) -> tuple[float, float]:
+    """:return: The real and the dream return of ``horizon`` policy steps from the state ``start`` (1, obs_dim)"""
+    env.reset(seed=0)
+    set_mujoco_state(env, start[0].numpy())
+    obs, real = start[0].numpy(), 0.0
+    for _ in range(horizon):
+        action, _ = agent.predict(obs, deterministic=deterministic)
+        obs, reward, terminated, _, _ = env.step(action)
+        real += float(reward)
+        if terminated:
+            break
+    state, dream = start.clone(), 0.0
+    for _ in range(horizon):
+        action, _ = agent.predict(state[0].numpy(), deterministic=deterministic)
+        state, reward, terminated, _ = agent.dynamics.step(state, th.as_tensor(action)[None])
+        dream += float(reward[0])
+        if bool(terminated[0]):
+            break
+    return real, dream
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True, help="path of the MIAgent zip and .real.pkl, without suffix")
+    parser.add_argument("--env", required=True, help="gymnasium id of the agent's env")
+    parser.add_argument("--horizons", nargs="+", type=int, default=[20, 50, 200], help="steps of each comparison")
+    parser.add_argument("--n-starts", type=int, default=24, help="real start states, drawn uniformly from the real data")
+    parser.add_argument("--last-generations", type=int, default=None, help="draw starts from the last n generations only")
+    parser.add_argument("--stochastic", action="store_true", help="sample the policy (default: deterministic, as evaluated)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="benchmarks/results/dream_gap.jsonl")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    th.manual_seed(args.seed)
+    agent = MIAgent.load(f"{args.checkpoint}.zip", env=gym.make(args.env), device="cpu")
+    agent.load_replay_buffer(f"{args.checkpoint}.real.pkl")
+    agent.transition.eval()
+    generations = agent.real_data.generations[-args.last_generations :] if args.last_generations else None
+    states = th.cat([g.obs for g in generations]) if generations else agent.real_data.all_obs()
+    picks = np.random.default_rng(args.seed).integers(len(states), size=args.n_starts)
+    env = gym.make(args.env)
+    row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "n_starts": args.n_starts}
+    row.update(last_generations=args.last_generations, deterministic=not args.stochastic, horizons={})
+    for horizon in args.horizons:
+        pairs = np.array([returns_from(agent, env, states[i : i + 1], horizon, not args.stochastic) for i in picks])
+        real, dream = pairs[:, 0], pairs[:, 1]
+        corr = float(np.corrcoef(real, dream)[0, 1]) if real.std() > 0 and dream.std() > 0 else float("nan")
+        row["horizons"][horizon] = {
+            "real_mean": float(real.mean()),
+            "dream_mean": float(dream.mean()),
+            "correlation": corr,
+            "dream_minus_real_median": float(np.median(dream - real)),
+        }
+        print(f"H={horizon:4d}: real {real.mean():9.2f}  dream {dream.mean():9.2f}  correlation {corr:5.2f}")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out, "a") as file:
+        file.write(json.dumps(row) + "\n")
+
+
+if __name__ == "__main__":
+    main()
