@@ -68,7 +68,10 @@ def test_sample_efficiency_resumes(tmp_path):
     assert sorted((r["algo"], r["budget"]) for r in rows) == [(a, b) for a in ("mi", "ppo", "trpo") for b in (200, 400)]
     for row in rows:
         assert row["real_steps"] >= row["budget"] and row["machine"]["torch_threads"] == 1
-        assert {"mean_return", "std_return", "wall_time_s", "versions", "hyperparameters"} <= set(row)
+        assert {"mean_return", "std_return", "wall_time_s", "versions", "hyperparameters", "peak_rss_mb"} <= set(row)
+        assert row["peak_rss_mb"] > 0
+        if row["algo"] == "mi":  # where an MI run's time went
+            assert set(row["timings_s"]) == {"real_collection", "model_imitation"}
     assert {r["hyperparameters"].get("normalize") for r in rows if r["algo"] != "mi"} == {True}  # tuned zoo settings
     assert (tmp_path / "results" / "ckpt" / "InvertedPendulum-v5_mi_0.real.pkl").is_file()
 
