@@ -245,7 +245,7 @@ def run_seed(
                 eval_time_s=round(time.perf_counter() - start, 2), machine=machine_info(), versions=package_versions(),
                 hyperparameters=config.hyperparams, time=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                 peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),  # of the process so far
-                timings_s={k: round(v, 1) for k, v in getattr(model, "timings", {}).items()},  # MI: where the time went
+                timings_s={k: round(v, 1) for k, v in getattr(model, "timings", {}).items()},  # MI: of the last learn call
             )  # fmt: skip
             out.parent.mkdir(parents=True, exist_ok=True)
             with open(out, "a") as f:
