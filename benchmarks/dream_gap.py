@@ -12,14 +12,20 @@ benchmarks/sample_efficiency.py writes them after each budget). Works for the Mu
 """
 
 import argparse
-import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+from report import append_row
 
 from sb3_mi import MIAgent
+
+
+def load_checkpoint(checkpoint: str, env_id: str) -> MIAgent:
+    """:return: The MIAgent saved at ``checkpoint`` (.zip) with its real data (.real.pkl), on a fresh ``env_id`` env"""
+    agent = MIAgent.load(f"{checkpoint}.zip", env=gym.make(env_id), device="cpu")
+    agent.load_replay_buffer(f"{checkpoint}.real.pkl")
+    return agent
 
 
 def set_mujoco_state(env: gym.Env, obs: np.ndarray) -> None:
@@ -69,8 +75,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)
     th.manual_seed(args.seed)
-    agent = MIAgent.load(f"{args.checkpoint}.zip", env=gym.make(args.env), device="cpu")
-    agent.load_replay_buffer(f"{args.checkpoint}.real.pkl")
+    agent = load_checkpoint(args.checkpoint, args.env)
     agent.transition.eval()
     generations = agent.real_data.generations[-args.last_generations :] if args.last_generations else None
     states = th.cat([g.obs for g in generations]) if generations else agent.real_data.all_obs()
@@ -89,9 +94,7 @@ def main() -> None:
             "dream_minus_real_median": float(np.median(dream - real)),
         }
         print(f"H={horizon:4d}: real {real.mean():9.2f}  dream {dream.mean():9.2f}  correlation {corr:5.2f}")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out, "a") as file:
-        file.write(json.dumps(row) + "\n")
+    append_row(args.out, row)
 
 
 if __name__ == "__main__":

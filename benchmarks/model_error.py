@@ -11,12 +11,11 @@ over start points with at least k steps left in their episode.
 """
 
 import argparse
-import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+from report import append_row
 
 from sb3_mi import MIAgent
 from sb3_mi.dynamics.critic import Critic, gradient_penalty, wasserstein_estimate
@@ -106,9 +105,7 @@ def main() -> None:
         row["models"][loss] = {"k_step_error": errors, "w1_independent_critic": independent_w1(agent, episodes)}
         shown = " ".join(f"k={k} {errors[k - 1]:.4f}" for k in (1, 10, 20, 50) if k <= len(errors))
         print(f"{loss:5s} error {shown} W1 {row['models'][loss]['w1_independent_critic']:.4f}")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out, "a") as file:
-        file.write(json.dumps(row) + "\n")
+    append_row(args.out, row)
     if args.plot:
         import matplotlib
 

@@ -1,5 +1,6 @@
 """
-Tables and learning curves from the JSON lines written by ``benchmarks/sample_efficiency.py``.
+The benchmarks' JSON-lines files: appending a row, and tables and learning curves from the rows written by
+``benchmarks/sample_efficiency.py``.
 
 Each row is one evaluation of one run: ``env``, ``algo``, ``seed``, ``budget`` (the requested real-step budget),
 ``real_steps`` (the real env steps actually taken), ``mean_return``, ``std_return``, ... Results are aggregated over
@@ -14,6 +15,13 @@ from typing import Any
 import numpy as np
 
 Row = dict[str, Any]
+
+
+def append_row(path: str | Path, row: Row) -> None:
+    """Append ``row`` as one JSON line to ``path`` (its folder is created if needed)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as file:
+        file.write(json.dumps(row) + "\n")
 
 
 def load_rows(path: str | Path) -> list[Row]:

@@ -33,7 +33,7 @@ from typing import Any
 
 import rl_zoo3
 import torch as th
-from report import load_rows, plot_curves, summary_table
+from report import append_row, load_rows, plot_curves, summary_table
 from rl_zoo3.exp_manager import ExperimentManager
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
@@ -247,9 +247,7 @@ def run_seed(
                 peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),  # of the process so far
                 timings_s={k: round(v, 1) for k, v in getattr(model, "timings", {}).items()},  # MI: of the last learn call
             )  # fmt: skip
-            out.parent.mkdir(parents=True, exist_ok=True)
-            with open(out, "a") as f:
-                f.write(json.dumps(row) + "\n")
+            append_row(out, row)
             appended += 1
             print(
                 f"{name} budget {budget:>7}: return {mean:9.2f} ± {std:7.2f} ({model.num_timesteps} real steps, {wall:.0f} s)"

@@ -13,11 +13,11 @@ import json
 import platform
 import resource
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch as th
+from report import append_row
 
 from sb3_mi import MIAgent
 
@@ -79,9 +79,7 @@ def main() -> None:
     }
     row["split_s"]["dream_policy"] = round(wall - real_s - model_s, 1)
     print(json.dumps(row, indent=2))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    with open(args.out, "a") as file:
-        file.write(json.dumps(row) + "\n")
+    append_row(args.out, row)
 
 
 if __name__ == "__main__":

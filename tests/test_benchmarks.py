@@ -44,7 +44,8 @@ def test_model_error(tmp_path):
     assert png.stat().st_size > 1000
 
 
-def test_dream_gap(tmp_path):
+def tiny_checkpoint(tmp_path: Path) -> Path:
+    """:return: The path (without suffix) of a tiny InvertedPendulum MIAgent zip and its real data"""
     from conftest import TINY as AGENT_TINY
 
     from sb3_mi import MIAgent
@@ -52,6 +53,11 @@ def test_dream_gap(tmp_path):
     agent = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=0, **AGENT_TINY).learn(200)
     agent.save(tmp_path / "ckpt.zip")
     agent.save_replay_buffer(tmp_path / "ckpt.real.pkl")
+    return tmp_path / "ckpt"
+
+
+def test_dream_gap(tmp_path):
+    tiny_checkpoint(tmp_path)
     out = tmp_path / "gap.jsonl"
     args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "InvertedPendulum-v5", "--horizons", "5", "10"]
     stdout = run("dream_gap.py", *args, "--n-starts", "4", "--out", str(out), cwd=tmp_path)
@@ -59,3 +65,12 @@ def test_dream_gap(tmp_path):
     assert row["real_steps"] == 200 and set(row["horizons"]) == {"5", "10"} and "H=   5" in stdout
     for result in row["horizons"].values():  # InvertedPendulum: 1 a step until the pole falls, in both worlds
         assert 0 < result["real_mean"] <= 10 and 0 < result["dream_mean"] <= 10
+
+
+def test_gradient_noise(tmp_path):
+    out = tmp_path / "noise.jsonl"
+    run("gradient_noise.py", "--checkpoint", str(tiny_checkpoint(tmp_path)), "--env", "InvertedPendulum-v5",
+        "--n-batches", "3", "--out", str(out), cwd=tmp_path)  # fmt: skip
+    row = json.loads(out.read_text())
+    assert row["ppo_grad_norm"] > 0 and row["l2_grad_norm"] > 0 and len(row["ppo_l2_cosine_same_batch"]) == 3
+    assert -1 <= row["ppo_cosine_between_batches"] <= 1 and row["l2_cosine_between_batches"] > 0.5  # l2: a steady pull

@@ -272,6 +272,27 @@ class ModelImitation(nn.Module):
             "w1_estimate": wasserstein_estimate(f_real, f_fake).item(),
         }
 
+    def advantages(self, fake: Segments) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+        """
+        The hat A_t of Eq. (obj_ppo) for synthetic rollouts: the critic's pseudo-rewards f(s_t, a_t, s_{t+1}), the value
+        net's estimates and GAE over each rollout.
+
+        :param fake: Synthetic rollouts
+        :return: Pseudo-rewards (batch, horizon); values (batch, horizon), with their graph for the value net's step;
+            advantages and returns on the valid steps (flat, no graph)
+        """
+        valid = fake.valid
+        values = self.values(fake)  # the value net is not touched by the transition's steps: one forward serves both uses
+        with th.no_grad():
+            rewards = self.critic(Critic.features(self.transition, fake.obs, fake.actions, fake.next_obs).flatten(0, 1))
+            rewards = rewards.view(valid.shape)
+            advantages_all = gae(rewards, values.detach(), valid, self.gamma, self.gae_lambda)
+            returns = (advantages_all + values.detach())[valid]
+            advantages = advantages_all[valid]
+            if self.normalize_advantage:
+                advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        return rewards, values, advantages, returns
+
     def _step_transition(self, loss: th.Tensor) -> None:
         self.transition_optimizer.zero_grad()
         loss.backward()
@@ -299,17 +320,8 @@ class ModelImitation(nn.Module):
             return {"l2_loss": loss.item()}
         assert fake is not None, "model_loss='wgan' needs synthetic rollouts"
         valid = fake.valid
-        flat = lambda x: x.flatten(0, 1)[valid.flatten()]  # noqa: E731
-        obs, actions, deltas = flat(fake.obs), flat(fake.actions), flat(fake.deltas)
-        values = self.values(fake)  # the value net is not touched by the transition's steps: one forward serves both uses
-        with th.no_grad():
-            rewards = self.critic(Critic.features(self.transition, fake.obs, fake.actions, fake.next_obs).flatten(0, 1))
-            rewards = rewards.view(valid.shape)
-            advantages_all = gae(rewards, values.detach(), valid, self.gamma, self.gae_lambda)
-            returns = (advantages_all + values.detach())[valid]
-            advantages = advantages_all[valid]
-            if self.normalize_advantage:
-                advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        obs, actions, deltas = (x.flatten(0, 1)[valid.flatten()] for x in (fake.obs, fake.actions, fake.deltas))
+        rewards, values, advantages, returns = self.advantages(fake)
         # one forward a PPO epoch serves both terms: the synthetic rows give log T_phi, the real rows the L2 loss
         n_fake, real_delta = len(obs), self.transition.normalized_delta(real_obs, real_next)
         both_obs, both_actions = th.cat([obs, real_obs.to(obs.dtype)]), th.cat([actions, real_actions.to(actions.dtype)])

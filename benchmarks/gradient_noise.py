@@ -1,0 +1,79 @@
+"""
+How much signal the two terms of Eq. (tloss) carry: the gradients of the PPO term (-L_PPO on the critic's pseudo-reward)
+and of the l2 term (eta L_l2) with respect to the transition's parameters, on several independent batches drawn the way
+a model update draws them. A term whose gradient points the same way from batch to batch (cosine near 1) carries
+signal; one whose cosine is near 0 is mostly noise, and with Adam its noise also shrinks the step the other term gets.
+
+    python benchmarks/gradient_noise.py --checkpoint benchmarks/results/ckpt/HalfCheetah-v5_mi_0 --env HalfCheetah-v5
+
+``--checkpoint`` is the path without suffix of an MIAgent zip and its real data, as benchmarks/sample_efficiency.py
+writes them after each budget.
+"""
+
+import argparse
+import itertools
+import json
+
+import numpy as np
+import torch as th
+from dream_gap import load_checkpoint
+from report import append_row
+
+from sb3_mi import MIAgent
+from sb3_mi.dynamics.imitation import ppo_objective
+
+
+def term_gradients(agent: MIAgent) -> tuple[th.Tensor, th.Tensor]:
+    """:return: The flat gradients of -L_PPO and of eta L_l2 on one freshly drawn batch (the model is not stepped)"""
+    imitation, transition = agent.imitation, agent.transition
+    real, fake = imitation.sample(agent.real_data, agent.queued_policies())
+    assert fake is not None, "the gradient noise of the PPO term needs model_loss='wgan'"
+    obs, actions, deltas = (x.flatten(0, 1)[fake.valid.flatten()] for x in (fake.obs, fake.actions, fake.deltas))
+    _, _, advantages, _ = imitation.advantages(fake)
+    log_prob = transition.log_prob(obs, actions, deltas)
+    ppo_loss = -ppo_objective(log_prob, log_prob.detach(), advantages, imitation.clip_range)
+    l2_loss = imitation.eta * transition.l2_loss(*(x[real.valid] for x in (real.obs, real.actions, real.next_obs)))
+    params = [p for p in transition.parameters() if p.requires_grad]
+    grads = [th.autograd.grad(loss, params, allow_unused=True, materialize_grads=True) for loss in (ppo_loss, l2_loss)]
+    ppo_grad, l2_grad = (th.cat([g.flatten() for g in grad]) for grad in grads)
+    return ppo_grad, l2_grad
+
+
+def cosine(a: th.Tensor, b: th.Tensor) -> float:
+    """:return: The cosine of the angle between two flat vectors"""
+    return float(a @ b / (a.norm() * b.norm() + 1e-12))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True, help="path of the MIAgent zip and .real.pkl, without suffix")
+    parser.add_argument("--env", required=True, help="gymnasium id of the agent's env")
+    parser.add_argument("--n-batches", type=int, default=6, help="independent batches")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default="benchmarks/results/gradient_noise.jsonl")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    th.manual_seed(args.seed)
+    agent = load_checkpoint(args.checkpoint, args.env)
+    agent.imitation.train()
+    grads = [term_gradients(agent) for _ in range(args.n_batches)]
+    pairs = list(itertools.combinations(range(args.n_batches), 2))
+    row = {
+        "env": args.env,
+        "checkpoint": args.checkpoint,
+        "real_steps": agent.num_timesteps,
+        "eta": agent.eta,
+        "model_batch_size": agent.model_batch_size,
+        "n_batches": args.n_batches,
+        "ppo_grad_norm": float(np.mean([g[0].norm().item() for g in grads])),
+        "l2_grad_norm": float(np.mean([g[1].norm().item() for g in grads])),
+        "ppo_cosine_between_batches": float(np.mean([cosine(grads[i][0], grads[j][0]) for i, j in pairs])),
+        "l2_cosine_between_batches": float(np.mean([cosine(grads[i][1], grads[j][1]) for i, j in pairs])),
+        "ppo_l2_cosine_same_batch": [round(cosine(p, q), 3) for p, q in grads],
+    }
+    print(json.dumps(row, indent=2))
+    append_row(args.out, row)
+
+
+if __name__ == "__main__":
+    main()
