@@ -4,10 +4,12 @@ Wasserstein-1 distance between real and synthetic (s, a, s') estimated by an ind
 
     python benchmarks/model_error.py --env InvertedPendulum-v5 --timesteps 5000 --seed 0 --plot docs/model_error_ip.png
 
-Both agents are trained with the same settings and seed (``model_loss="wgan"`` and ``model_loss="l2"``). Held-out
-trajectories come from the MI agent's final policy (stochastic, std clipped as in training) in the real env. The k-step
-error is the RMS over state dimensions of (s_hat_{t+k} - s_{t+k}) / sigma_n, the model fed the real actions, averaged
-over start points with at least k steps left in their episode.
+Three models: MI (``model_loss="wgan"``), an l2-only agent trained with the same settings and seed on the data its
+own policy collected (``l2``: the ablation as a user would run it), and the same l2-only network trained on exactly the
+MI agent's real data, generation by generation with the same window and number of updates (``l2_same_data``: only the
+loss differs). Held-out trajectories come from the MI agent's final policy (stochastic, std clipped as in training) in
+the real env. The k-step error is the RMS over state dimensions of (s_hat_{t+k} - s_{t+k}) / sigma_n, the model fed
+the real actions, averaged over start points with at least k steps left in their episode.
 """
 
 import argparse
@@ -16,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from report import append_row
+from stable_baselines3.common.logger import configure
 
 from sb3_mi import MIAgent
 from sb3_mi.dynamics.critic import Critic, gradient_penalty, wasserstein_estimate
@@ -58,6 +61,23 @@ def k_step_errors(agent: MIAgent, episodes: list[dict[str, th.Tensor]], max_k: i
     return [float(s / c) if c else float("nan") for s, c in zip(sums, counts, strict=True)]
 
 
+def l2_on_the_same_data(mi_agent: MIAgent, env_id: str, seed: int, kwargs: dict) -> MIAgent:
+    """
+    :return: An l2-only agent whose transition was trained on the MI agent's real data as MI's was: generation by
+        generation, each followed by ``n_epochs`` x ``n_transition`` updates on the last q generations
+    """
+    agent = MIAgent("MlpPolicy", env_id, seed=seed, model_loss="l2", **kwargs)
+    agent.set_logger(configure(None, []))
+    for generation in mi_agent.real_data.generations:
+        agent.real_data.generations.append(generation)
+        agent.real_data._all_obs = agent.real_data._initial_obs = None  # the stores' caches of all / initial states
+        agent.transition.obs_normalizer.update(th.cat([generation.obs, generation.next_obs]))
+        agent.push_policy()  # only the queue's length matters to the l2 loss: it sets the window of generations
+        for _ in range(agent.n_epochs):
+            agent.train_transition(agent.n_transition)
+    return agent
+
+
 def independent_w1(agent: MIAgent, episodes: list[dict[str, th.Tensor]], n_updates: int = 2000) -> float:
     """
     Train a fresh critic by the WGAN-GP objective (no hinge) to separate real triples from the model's triples on the
@@ -97,6 +117,7 @@ def main() -> None:
     agents = {loss: MIAgent("MlpPolicy", args.env, seed=args.seed, model_loss=loss, **kwargs) for loss in ("wgan", "l2")}
     for agent in agents.values():
         agent.learn(args.timesteps)
+    agents["l2_same_data"] = l2_on_the_same_data(agents["wgan"], args.env, args.seed, kwargs)
     episodes = held_out_episodes(agents["wgan"], args.env, args.held_out_steps, seed=10_000 + args.seed)
     scale = agents["wgan"].transition.obs_normalizer.std  # one yardstick for both models
     row = {"env": args.env, "timesteps": args.timesteps, "seed": args.seed, "hyperparams": kwargs, "models": {}}
@@ -113,7 +134,7 @@ def main() -> None:
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(6, 4))
-        for loss, label in (("wgan", "MI (WGAN + l2)"), ("l2", "l2 only")):
+        for loss, label in (("wgan", "MI (WGAN + l2)"), ("l2", "l2 only, own data"), ("l2_same_data", "l2 only, MI's data")):
             ax.plot(range(1, args.max_k + 1), row["models"][loss]["k_step_error"], label=label)
         ax.set(xlabel="open-loop steps k", ylabel="RMS error / state std", title=f"{args.env}, {args.timesteps} real steps")
         ax.set_yscale("log")

@@ -37,7 +37,8 @@ def test_model_error(tmp_path):
     args = ["--env", "Pendulum-v1", "--timesteps", "200", "--held-out-steps", "300", "--max-k", "10"]
     run("model_error.py", *args, "--out", str(out), "--plot", str(png), "--hyperparams", *TINY, cwd=tmp_path)
     row = json.loads(out.read_text())
-    for loss in ("wgan", "l2"):
+    assert set(row["models"]) == {"wgan", "l2", "l2_same_data"}
+    for loss in row["models"]:
         errors = row["models"][loss]["k_step_error"]
         assert len(errors) == 10 and all(e >= 0 for e in errors)
         assert row["models"][loss]["w1_independent_critic"] >= -0.05
