@@ -145,3 +145,30 @@ def plot_curves(rows: list[Row], path: str | Path, title: str | None = None, log
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def print_report(rows: list[Row], env_id: str, plot: Path | None = None, log_x: bool = False) -> None:
+    """Print the summary table of one env's rows and, if ``plot`` is given, write their learning curves there."""
+    print(summary_table(rows))
+    if plot is not None:
+        print(f"wrote {plot_curves(rows, plot, f'{env_id}: sample efficiency', log_x=log_x)}")
+
+
+def main() -> None:
+    """Print the table (and write the plot) of the rows of one env gathered from several JSON-lines files."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description="Table and learning curves of one env from several result files")
+    parser.add_argument("files", nargs="+", type=Path, help="JSON-lines files of benchmarks/sample_efficiency.py")
+    parser.add_argument("--env", required=True, help="gymnasium id whose rows to gather")
+    parser.add_argument("--plot", type=Path, default=None, help="write the learning curves to this PNG")
+    parser.add_argument("--log-x", action="store_true", help="logarithmic x axis in the plot")
+    args = parser.parse_args()
+    rows = [row for path in args.files for row in load_rows(path) if row["env"] == args.env]
+    if not rows:
+        raise SystemExit(f"no rows of {args.env} in {', '.join(map(str, args.files))}")
+    print_report(rows, args.env, args.plot, args.log_x)
+
+
+if __name__ == "__main__":
+    main()

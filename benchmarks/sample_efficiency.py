@@ -33,7 +33,7 @@ from typing import Any
 
 import rl_zoo3
 import torch as th
-from report import append_row, load_rows, plot_curves, summary_table
+from report import append_row, load_rows, print_report
 from rl_zoo3.exp_manager import ExperimentManager
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
@@ -305,10 +305,7 @@ def main(argv: list[str] | None = None) -> None:
             overrides[algo] = {**tiny, **overrides[algo]}
             for seed in args.seeds:
                 run_seed(args.env, algo, seed, args.budgets, out, args.n_eval_episodes, overrides[algo], args.ckpt_dir)
-    rows = [row for row in load_rows(out) if row["env"] == args.env]
-    print(summary_table(rows))
-    if args.plot is not None:
-        print(f"wrote {plot_curves(rows, args.plot, f'{args.env}: sample efficiency', log_x=args.log_x)}")
+    print_report([row for row in load_rows(out) if row["env"] == args.env], args.env, args.plot, args.log_x)
 
 
 if __name__ == "__main__":

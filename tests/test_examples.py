@@ -107,6 +107,11 @@ def test_report_aggregates_over_seeds(tmp_path):
     table = summary_table(rows)
     assert "| mi | 1.0 ± 0.8 (3) | 2.0 ± 1.6 (3) |" in table and "| trpo | 11.0 ± 0.8 (3) |" in table
     assert plot_curves(rows, tmp_path / "p" / "curves.png", "t", log_x=True).stat().st_size > 10_000
+    # the command line gathers one env's rows from several files (one per algorithm or variant)
+    for algo in ("mi", "trpo"):
+        (tmp_path / f"{algo}.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows if r["algo"] == algo))
+    stdout = run("benchmarks/report.py", "mi.jsonl", "trpo.jsonl", "--env", "E-v0", "--plot", "c.png", cwd=tmp_path)
+    assert "| mi | 1.0 ± 0.8 (3) |" in stdout and "| trpo | 11.0 ± 0.8 (3) |" in stdout and (tmp_path / "c.png").is_file()
 
 
 def test_parse_overrides():
