@@ -27,6 +27,7 @@ from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
 from sb3_mi.dynamics.learned_fns import LearnedEnvFns
 from sb3_mi.env_fns import get_env_fns
+from sb3_mi.policies import NormalizedFlattenExtractor, sync_policy_normalization
 from sb3_mi.trpo import MITRPO
 from sb3_mi.validation import check_env_fns, check_finite_stats, env_id_of, validate_settings, validate_spaces
 
@@ -73,6 +74,8 @@ class MIAgent(BaseAlgorithm):
     :param dream_horizon: Length of the policy's dream episodes
     :param dream_initial_fraction: Fraction of dream episodes that start from real episodes' initial states (the rest
         start from any real state)
+    :param normalize_policy_obs: The policy reads states standardised by the real data's running mean and std
+        (updated after each real collection), as the tuned zoo settings of TRPO/PPO on MuJoCo do with VecNormalize
     :param model_batch_size: Synthetic rollouts per queued policy in one model update
     :param model_learning_rate: Adam learning rate of the transition model
     :param critic_learning_rate: Adam learning rate of the WGAN critic
@@ -133,6 +136,7 @@ class MIAgent(BaseAlgorithm):
         n_dream_envs: int = 16,
         dream_horizon: int = 200,
         dream_initial_fraction: float = 0.0,
+        normalize_policy_obs: bool = False,
         model_batch_size: int = 64,
         model_learning_rate: float = 3e-4,
         critic_learning_rate: float = 1e-4,
@@ -186,7 +190,7 @@ class MIAgent(BaseAlgorithm):
         self.horizon, self.n_queue, self.sigma_min, self.sigma_max = horizon, n_queue, sigma_min, sigma_max
         self.delta, self.lambda_gp, self.ent_coef, self.eta, self.model_loss = delta, lambda_gp, ent_coef, eta, model_loss
         self.n_dream_envs, self.dream_horizon, self.model_batch_size = n_dream_envs, dream_horizon, model_batch_size
-        self.dream_initial_fraction = dream_initial_fraction
+        self.dream_initial_fraction, self.normalize_policy_obs = dream_initial_fraction, normalize_policy_obs
         self.model_learning_rate, self.critic_learning_rate = model_learning_rate, critic_learning_rate
         self.model_ppo_epochs, self.model_clip_range = model_ppo_epochs, model_clip_range
         self.model_normalize_advantage, self.model_max_grad_norm = model_normalize_advantage, model_max_grad_norm
@@ -251,7 +255,7 @@ class MIAgent(BaseAlgorithm):
             ent_coef=self.ent_coef,
             sigma_min=self.sigma_min,
             sigma_max=self.sigma_max,
-            policy_kwargs=self.policy_kwargs,
+            policy_kwargs=self._trpo_policy_kwargs(),
             seed=self.seed,
             device=self.device,
             **self.trpo_kwargs,
@@ -260,6 +264,22 @@ class MIAgent(BaseAlgorithm):
         self._queue_modules: list[ActorCriticPolicy] = []
         # seconds spent in the parts of Algorithm 1 during the current learn() (the rest is TRPO in the dream)
         self.timings = {"real_collection": 0.0, "model_imitation": 0.0}
+
+    def _trpo_policy_kwargs(self) -> dict[str, Any]:
+        """:return: The policy's keywords, with the normalising features extractor if ``normalize_policy_obs``"""
+        if not self.normalize_policy_obs:
+            return self.policy_kwargs
+        if "features_extractor_class" in self.policy_kwargs:
+            raise ValueError(
+                "normalize_policy_obs=True brings its own features extractor (NormalizedFlattenExtractor): drop "
+                "features_extractor_class from policy_kwargs, or set normalize_policy_obs=False"
+            )
+        return {**self.policy_kwargs, "features_extractor_class": NormalizedFlattenExtractor}
+
+    def sync_policy_normalization(self) -> None:
+        """With ``normalize_policy_obs``: the policy reads states standardised by the statistics of all real data so far."""
+        if self.normalize_policy_obs:
+            sync_policy_normalization(self.policy, self.transition.obs_normalizer)
 
     def _resolve_env_fns(self) -> tuple[Any, Any]:
         """The dream's reward and termination: the user's, else the registered ones of the env, else learned heads."""

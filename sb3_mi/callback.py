@@ -58,6 +58,7 @@ class ModelImitationCallback(BaseCallback):
                     self.continue_training = False
                     return
                 agent.push_policy()  # line 5
+                agent.sync_policy_normalization()  # normalize_policy_obs: the pushed copy keeps the statistics it used
             agent.train_transition(agent.n_transition)  # lines 7-9
             agent.reset_dream()
             self.epoch += 1

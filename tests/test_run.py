@@ -156,3 +156,24 @@ def test_user_reward_and_termination_fns(tiny):
     agent.learn(200)
     # called once on a batch of 3 at construction (the output check), then on every batched dream step
     assert agent.learned_fns is None and calls[0] == 3 and set(calls[1:]) == {tiny["n_dream_envs"]}
+
+
+def test_normalize_policy_obs(tiny, tmp_path):
+    from sb3_mi.policies import NormalizedFlattenExtractor
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, normalize_policy_obs=True, **tiny).learn(400)
+    extractor = agent.policy.features_extractor
+    assert isinstance(extractor, NormalizedFlattenExtractor)
+    normalizer = agent.transition.obs_normalizer
+    th.testing.assert_close(extractor.mean, normalizer.mean.float())
+    th.testing.assert_close(extractor.std, normalizer.std.float())
+    obs = th.as_tensor(agent.real_data.all_obs()[:5]).float()
+    th.testing.assert_close(extractor(obs), ((obs - normalizer.mean.float()) / normalizer.std.float()).clamp(-10, 10))
+    # each queued copy keeps the statistics it acted with: the first collected generation 0 before any data
+    first, last = (state["features_extractor.mean"] for state in (agent.policy_queue[0], agent.policy_queue[-1]))
+    assert not th.equal(first, last)
+    agent.save(tmp_path / "mi.zip")
+    loaded = MIAgent.load(tmp_path / "mi.zip")
+    th.testing.assert_close(loaded.policy.features_extractor.mean, extractor.mean)
+    with pytest.raises(ValueError, match="features_extractor_class"):
+        MIAgent("MlpPolicy", "Pendulum-v1", normalize_policy_obs=True, policy_kwargs=dict(features_extractor_class=object))

@@ -1,0 +1,45 @@
+"""Policy inputs normalised by the real states' statistics (``MIAgent(normalize_policy_obs=True)``)."""
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_flattened_obs_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+from sb3_mi.dynamics.normalizer import RunningNormalizer
+
+
+class NormalizedFlattenExtractor(BaseFeaturesExtractor):
+    """
+    Flatten the observation, then standardise it, (x - mean) / std clipped to [-clip, clip], as ``VecNormalize`` does
+    for the tuned zoo settings of TRPO and PPO on MuJoCo. The statistics are buffers, set from the real states'
+    normaliser after each real collection (:func:`sync_policy_normalization`), so they are saved with the policy and each
+    queued copy keeps the statistics it acted with. Until they are first set the extractor is the identity.
+
+    :param observation_space: The (flat Box) observation space
+    :param clip: Normalised inputs are clipped to [-clip, clip]
+    """
+
+    def __init__(self, observation_space: spaces.Space, clip: float = 10.0) -> None:
+        dim = get_flattened_obs_dim(observation_space)
+        super().__init__(observation_space, features_dim=dim)
+        self.clip = clip
+        self.register_buffer("mean", th.zeros(dim))
+        self.register_buffer("std", th.ones(dim))
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return th.clamp((observations.flatten(1) - self.mean) / self.std, -self.clip, self.clip)
+
+
+def sync_policy_normalization(policy: BasePolicy, normalizer: RunningNormalizer) -> bool:
+    """
+    Copy the real states' running mean and std into every :class:`NormalizedFlattenExtractor` of ``policy``.
+
+    :return: Whether the policy had one
+    """
+    extractors = [module for module in policy.modules() if isinstance(module, NormalizedFlattenExtractor)]
+    with th.no_grad():
+        for extractor in extractors:
+            extractor.mean.copy_(normalizer.mean.to(extractor.mean))
+            extractor.std.copy_(normalizer.std.to(extractor.std))
+    return bool(extractors)
