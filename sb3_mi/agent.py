@@ -27,7 +27,7 @@ from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
 from sb3_mi.dynamics.learned_fns import LearnedEnvFns
 from sb3_mi.env_fns import get_env_fns
-from sb3_mi.policies import NormalizedFlattenExtractor, sync_policy_normalization
+from sb3_mi.policies import sync_policy_normalization, with_normalized_obs
 from sb3_mi.trpo import MITRPO
 from sb3_mi.validation import check_env_fns, check_finite_stats, env_id_of, validate_settings, validate_spaces
 
@@ -255,7 +255,7 @@ class MIAgent(BaseAlgorithm):
             ent_coef=self.ent_coef,
             sigma_min=self.sigma_min,
             sigma_max=self.sigma_max,
-            policy_kwargs=self._trpo_policy_kwargs(),
+            policy_kwargs=with_normalized_obs(self.policy_kwargs) if self.normalize_policy_obs else self.policy_kwargs,
             seed=self.seed,
             device=self.device,
             **self.trpo_kwargs,
@@ -264,17 +264,6 @@ class MIAgent(BaseAlgorithm):
         self._queue_modules: list[ActorCriticPolicy] = []
         # seconds spent in the parts of Algorithm 1 during the current learn() (the rest is TRPO in the dream)
         self.timings = {"real_collection": 0.0, "model_imitation": 0.0}
-
-    def _trpo_policy_kwargs(self) -> dict[str, Any]:
-        """:return: The policy's keywords, with the normalising features extractor if ``normalize_policy_obs``"""
-        if not self.normalize_policy_obs:
-            return self.policy_kwargs
-        if "features_extractor_class" in self.policy_kwargs:
-            raise ValueError(
-                "normalize_policy_obs=True brings its own features extractor (NormalizedFlattenExtractor): drop "
-                "features_extractor_class from policy_kwargs, or set normalize_policy_obs=False"
-            )
-        return {**self.policy_kwargs, "features_extractor_class": NormalizedFlattenExtractor}
 
     def sync_policy_normalization(self) -> None:
         """With ``normalize_policy_obs``: the policy reads states standardised by the statistics of all real data so far."""

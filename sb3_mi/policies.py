@@ -1,5 +1,7 @@
 """Policy inputs normalised by the real states' statistics (``MIAgent(normalize_policy_obs=True)``)."""
 
+from typing import Any
+
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
@@ -43,3 +45,13 @@ def sync_policy_normalization(policy: BasePolicy, normalizer: RunningNormalizer)
             extractor.mean.copy_(normalizer.mean.to(extractor.mean))
             extractor.std.copy_(normalizer.std.to(extractor.std))
     return bool(extractors)
+
+
+def with_normalized_obs(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """:return: ``policy_kwargs`` with the normalising features extractor (``MIAgent(normalize_policy_obs=True)``)"""
+    if "features_extractor_class" in policy_kwargs:
+        raise ValueError(
+            "normalize_policy_obs=True brings its own features extractor (NormalizedFlattenExtractor): drop "
+            "features_extractor_class from policy_kwargs, or set normalize_policy_obs=False"
+        )
+    return {**policy_kwargs, "features_extractor_class": NormalizedFlattenExtractor}
