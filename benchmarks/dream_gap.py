@@ -21,10 +21,26 @@ from report import append_row
 from sb3_mi import MIAgent
 
 
-def load_checkpoint(checkpoint: str, env_id: str) -> MIAgent:
-    """:return: The MIAgent saved at ``checkpoint`` (.zip) with its real data (.real.pkl), on a fresh ``env_id`` env"""
-    agent = MIAgent.load(f"{checkpoint}.zip", env=gym.make(env_id), device="cpu")
-    agent.load_replay_buffer(f"{checkpoint}.real.pkl")
+def checkpoint_parser(description: str, out: str) -> argparse.ArgumentParser:
+    """:return: A parser with the options every checkpoint-reading benchmark takes (checkpoint, env, seed, out)"""
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True, help="path of the MIAgent zip and .real.pkl, without suffix")
+    parser.add_argument("--env", required=True, help="gymnasium id of the agent's env")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", default=out, help="JSON lines file to append to")
+    return parser
+
+
+def load_checkpoint(args: argparse.Namespace) -> MIAgent:
+    """
+    One torch thread, torch seeded with ``args.seed``.
+
+    :return: The MIAgent saved at ``args.checkpoint`` (.zip) with its real data (.real.pkl), on a fresh ``args.env`` env
+    """
+    th.set_num_threads(1)
+    th.manual_seed(args.seed)
+    agent = MIAgent.load(f"{args.checkpoint}.zip", env=gym.make(args.env), device="cpu")
+    agent.load_replay_buffer(f"{args.checkpoint}.real.pkl")
     return agent
 
 
@@ -63,19 +79,13 @@ def returns_from(agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: int, d
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", required=True, help="path of the MIAgent zip and .real.pkl, without suffix")
-    parser.add_argument("--env", required=True, help="gymnasium id of the agent's env")
+    parser = checkpoint_parser(__doc__, "benchmarks/results/dream_gap.jsonl")
     parser.add_argument("--horizons", nargs="+", type=int, default=[20, 50, 200], help="steps of each comparison")
     parser.add_argument("--n-starts", type=int, default=24, help="real start states, drawn uniformly from the real data")
     parser.add_argument("--last-generations", type=int, default=None, help="draw starts from the last n generations only")
     parser.add_argument("--stochastic", action="store_true", help="sample the policy (default: deterministic, as evaluated)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="benchmarks/results/dream_gap.jsonl")
     args = parser.parse_args()
-    th.set_num_threads(1)
-    th.manual_seed(args.seed)
-    agent = load_checkpoint(args.checkpoint, args.env)
+    agent = load_checkpoint(args)
     agent.transition.eval()
     generations = agent.real_data.generations[-args.last_generations :] if args.last_generations else None
     states = th.cat([g.obs for g in generations]) if generations else agent.real_data.all_obs()

@@ -10,13 +10,12 @@ signal; one whose cosine is near 0 is mostly noise, and with Adam its noise also
 writes them after each budget.
 """
 
-import argparse
 import itertools
 import json
 
 import numpy as np
 import torch as th
-from dream_gap import load_checkpoint
+from dream_gap import checkpoint_parser, load_checkpoint
 from report import append_row
 
 from sb3_mi import MIAgent
@@ -28,11 +27,11 @@ def term_gradients(agent: MIAgent) -> tuple[th.Tensor, th.Tensor]:
     imitation, transition = agent.imitation, agent.transition
     real, fake = imitation.sample(agent.real_data, agent.queued_policies())
     assert fake is not None, "the gradient noise of the PPO term needs model_loss='wgan'"
-    obs, actions, deltas = (x.flatten(0, 1)[fake.valid.flatten()] for x in (fake.obs, fake.actions, fake.deltas))
+    obs, actions, deltas = fake.rows("obs", "actions", "deltas")
     _, _, advantages, _ = imitation.advantages(fake)
     log_prob = transition.log_prob(obs, actions, deltas)
     ppo_loss = -ppo_objective(log_prob, log_prob.detach(), advantages, imitation.clip_range)
-    l2_loss = imitation.eta * transition.l2_loss(*(x[real.valid] for x in (real.obs, real.actions, real.next_obs)))
+    l2_loss = imitation.eta * transition.l2_loss(*real.rows("obs", "actions", "next_obs"))
     params = [p for p in transition.parameters() if p.requires_grad]
     grads = [th.autograd.grad(loss, params, allow_unused=True, materialize_grads=True) for loss in (ppo_loss, l2_loss)]
     ppo_grad, l2_grad = (th.cat([g.flatten() for g in grad]) for grad in grads)
@@ -45,16 +44,10 @@ def cosine(a: th.Tensor, b: th.Tensor) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", required=True, help="path of the MIAgent zip and .real.pkl, without suffix")
-    parser.add_argument("--env", required=True, help="gymnasium id of the agent's env")
+    parser = checkpoint_parser(__doc__, "benchmarks/results/gradient_noise.jsonl")
     parser.add_argument("--n-batches", type=int, default=6, help="independent batches")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="benchmarks/results/gradient_noise.jsonl")
     args = parser.parse_args()
-    th.set_num_threads(1)
-    th.manual_seed(args.seed)
-    agent = load_checkpoint(args.checkpoint, args.env)
+    agent = load_checkpoint(args)
     agent.imitation.train()
     grads = [term_gradients(agent) for _ in range(args.n_batches)]
     pairs = list(itertools.combinations(range(args.n_batches), 2))

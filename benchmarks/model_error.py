@@ -69,8 +69,7 @@ def l2_on_the_same_data(mi_agent: MIAgent, env_id: str, seed: int, kwargs: dict)
     agent = MIAgent("MlpPolicy", env_id, seed=seed, model_loss="l2", **kwargs)
     agent.set_logger(configure(None, []))
     for generation in mi_agent.real_data.generations:
-        agent.real_data.generations.append(generation)
-        agent.real_data._all_obs = agent.real_data._initial_obs = None  # the stores' caches of all / initial states
+        agent.real_data.append(generation)
         agent.transition.obs_normalizer.update(th.cat([generation.obs, generation.next_obs]))
         agent.push_policy()  # only the queue's length matters to the l2 loss: it sets the window of generations
         for _ in range(agent.n_epochs):

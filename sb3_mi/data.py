@@ -102,6 +102,10 @@ class RealTransitions:
             steps_to_end=th.as_tensor(steps_to_end(env_major(ends)), device=self.device),
             episode_starts=None if episode_starts is None else th.as_tensor(env_major(episode_starts), device=self.device),
         )
+        return self.append(chunk)
+
+    def append(self, chunk: Generation) -> Generation:
+        """Store an already built chunk (FIFO cap applied, the caches of all and initial states dropped); :return: it"""
         self.generations.append(chunk)
         self._enforce_cap()
         self._all_obs = self._initial_obs = None

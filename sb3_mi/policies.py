@@ -33,18 +33,12 @@ class NormalizedFlattenExtractor(BaseFeaturesExtractor):
         return th.clamp((observations.flatten(1) - self.mean) / self.std, -self.clip, self.clip)
 
 
-def sync_policy_normalization(policy: BasePolicy, normalizer: RunningNormalizer) -> bool:
-    """
-    Copy the real states' running mean and std into every :class:`NormalizedFlattenExtractor` of ``policy``.
-
-    :return: Whether the policy had one
-    """
-    extractors = [module for module in policy.modules() if isinstance(module, NormalizedFlattenExtractor)]
+def sync_policy_normalization(policy: BasePolicy, normalizer: RunningNormalizer) -> None:
+    """Copy the real states' running mean and std into every :class:`NormalizedFlattenExtractor` of ``policy``."""
     with th.no_grad():
-        for extractor in extractors:
+        for extractor in (module for module in policy.modules() if isinstance(module, NormalizedFlattenExtractor)):
             extractor.mean.copy_(normalizer.mean.to(extractor.mean))
             extractor.std.copy_(normalizer.std.to(extractor.std))
-    return bool(extractors)
 
 
 def with_normalized_obs(policy_kwargs: dict[str, Any]) -> dict[str, Any]:

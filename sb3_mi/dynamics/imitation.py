@@ -34,6 +34,10 @@ class Segments:
     valid: th.Tensor
     deltas: th.Tensor | None = None  # sampled normalised deltas (synthetic rollouts only)
 
+    def rows(self, *fields: str) -> tuple[th.Tensor, ...]:
+        """:return: The named fields at the valid steps only, each flattened to shape (n_valid, ...)"""
+        return tuple(getattr(self, name)[self.valid] for name in fields)
+
 
 def real_segments(chunk: Generation, starts: th.Tensor, lengths: th.Tensor, horizon: int) -> Segments:
     """:return: The real segments of ``chunk`` that begin at ``starts``, each ``lengths`` long (padded to ``horizon``)"""
@@ -320,7 +324,7 @@ class ModelImitation(nn.Module):
             return {"l2_loss": loss.item()}
         assert fake is not None, "model_loss='wgan' needs synthetic rollouts"
         valid = fake.valid
-        obs, actions, deltas = (x.flatten(0, 1)[valid.flatten()] for x in (fake.obs, fake.actions, fake.deltas))
+        obs, actions, deltas = fake.rows("obs", "actions", "deltas")
         rewards, values, advantages, returns = self.advantages(fake)
         # one forward a PPO epoch serves both terms: the synthetic rows give log T_phi, the real rows the L2 loss
         n_fake, real_delta = len(obs), self.transition.normalized_delta(real_obs, real_next)
@@ -362,11 +366,11 @@ class ModelImitation(nn.Module):
         :return: Statistics to log
         """
         real, fake = self.sample(data, policies)
-        real_obs, real_actions, real_next = (x[real.valid] for x in (real.obs, real.actions, real.next_obs))
+        real_obs, real_actions, real_next = real.rows("obs", "actions", "next_obs")
         stats: dict[str, float] = {}
         if fake is not None:
             real_features = Critic.features(self.transition, real_obs, real_actions, real_next)
-            fake_features = Critic.features(self.transition, *(x[fake.valid] for x in (fake.obs, fake.actions, fake.next_obs)))
+            fake_features = Critic.features(self.transition, *fake.rows("obs", "actions", "next_obs"))
             stats.update(self.critic_step(real_features, fake_features))
             stats["synthetic_steps"] = float(fake.valid.sum().item())
         stats.update(self.transition_step(fake, real_obs, real_actions, real_next))

@@ -82,7 +82,7 @@ class GaussianTransition(nn.Module):
         self.register_buffer("action_half_range", (high - low) / 2)
         self.log_std_bounds = log_std_bounds
         self.net = mlp(self.obs_dim + self.act_dim, 2 * self.obs_dim, net_arch, activation_fn, spectral_norm)
-        self._inference: dict[str, Any] = {}  # see inference_net (a plain dict: not a sub-module, not in the state dict)
+        self._inference: dict[str, Any] = {}  # see _inference_state (a plain dict: not a sub-module, not in the state dict)
         low, high = log_std_bounds
         if not low < log_std_init < high:
             raise ValueError(f"log_std_init={log_std_init} must lie inside log_std_bounds={log_std_bounds}")
@@ -158,7 +158,6 @@ class GaussianTransition(nn.Module):
             net = nn.Sequential(*layers).eval().requires_grad_(False)
             self._inference.update(
                 key=key,
-                net=net,
                 layers=[(m.weight.t(), m.bias) if isinstance(m, nn.Linear) else m.forward for m in net],
                 obs_mean=self.obs_normalizer.mean.float(),
                 inv_std=(1.0 / std).float(),
@@ -166,10 +165,6 @@ class GaussianTransition(nn.Module):
                 inv_half_range=1.0 / self.action_half_range,
             )
         return self._inference
-
-    def inference_net(self) -> nn.Sequential:
-        """:return: The folded copy of the network the dream uses (mean outputs only), see ``_inference_state``"""
-        return self._inference_state()["net"]
 
     @th.no_grad()
     def predict_mean(self, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
