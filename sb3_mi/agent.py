@@ -8,7 +8,7 @@ import sys
 import time
 import warnings
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -22,12 +22,13 @@ from stable_baselines3.common.utils import safe_mean
 
 from sb3_mi.callback import ModelImitationCallback
 from sb3_mi.data import RealTransitions
-from sb3_mi.dream import DreamDynamics, DreamEnv, DreamVecEnv
+from sb3_mi.dream import DreamDynamics, DreamEnv, DreamVecEnv, pessimistic_halt_reward
 from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
 from sb3_mi.dynamics.learned_fns import LearnedEnvFns
 from sb3_mi.env_fns import get_env_fns
 from sb3_mi.policies import sync_policy_normalization, with_normalized_obs
+from sb3_mi.recovery import Rollback
 from sb3_mi.trpo import MITRPO
 from sb3_mi.validation import check_env_fns, check_finite_stats, env_id_of, validate_settings, validate_spaces
 
@@ -83,6 +84,10 @@ class MIAgent(BaseAlgorithm):
     :param model_clip_range: Clip range of the transition's PPO ratio
     :param model_normalize_advantage: Standardise the advantages of the transition's PPO (see :class:`ModelImitation`)
     :param model_max_grad_norm: Gradient-norm clip of the transition's updates (None: off)
+    :param n_l2_steps: Steps of the transition on the L2 term alone before each epoch's n_transition model-imitation
+        updates (not in the paper: its n_transition updates alone leave the model unfitted, see CHANGELOG.md)
+    :param l2_data: Real data of the L2 term of Eq. (tloss): ``"queue"`` (the last q generations, Algorithm 1 line 8)
+        or ``"all"`` (uniform over all real data kept, as SLBO and ME-TRPO fit their models; see :class:`ModelImitation`)
     :param reward_fn: Batched reward r(s, a, s') -> (batch,); default: the registered function of the env, else learned
     :param termination_fn: Batched termination (s, a, s') -> (batch,) bool; default: registered, else learned
     :param transition_kwargs: Keywords of :class:`GaussianTransition` (net_arch, spectral_norm, ...)
@@ -90,6 +95,12 @@ class MIAgent(BaseAlgorithm):
     :param state_clip: Dream states are clipped to this multiple of the real states' range beyond it (None: off)
     :param clip_truncates: A dream episode whose state had to be clipped ends there (truncated), so runaway model
         states do not feed the policy (see :class:`DreamDynamics`)
+    :param clip_terminates: A dream step that leaves the real data's box (``state_clip``) ends the episode as a
+        termination with a pessimistic reward (:func:`sb3_mi.dream.pessimistic_halt_reward`), so the policy gains
+        nothing by driving the model away from its data (see :class:`DreamDynamics`)
+    :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
+        produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
+        ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
     :param buffer_size: Maximum number of real transitions kept (first in, first out)
     :param stats_window_size: Window of the episode statistics in the logs
     :param tensorboard_log: The log location for tensorboard (if None, no logging)
@@ -144,12 +155,16 @@ class MIAgent(BaseAlgorithm):
         model_clip_range: float = 0.2,
         model_normalize_advantage: bool = False,
         model_max_grad_norm: float | None = 0.5,
+        n_l2_steps: int = 0,
+        l2_data: str = "queue",
         reward_fn: Any = None,
         termination_fn: Any = None,
         transition_kwargs: dict[str, Any] | None = None,
         critic_kwargs: dict[str, Any] | None = None,
         state_clip: float | None = 1.0,
         clip_truncates: bool = False,
+        clip_terminates: bool = False,
+        max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -194,10 +209,12 @@ class MIAgent(BaseAlgorithm):
         self.model_learning_rate, self.critic_learning_rate = model_learning_rate, critic_learning_rate
         self.model_ppo_epochs, self.model_clip_range = model_ppo_epochs, model_clip_range
         self.model_normalize_advantage, self.model_max_grad_norm = model_normalize_advantage, model_max_grad_norm
+        self.l2_data, self.n_l2_steps = l2_data, n_l2_steps
         self.reward_fn, self.termination_fn = reward_fn, termination_fn
         self.transition_kwargs = transition_kwargs or {}
         self.critic_kwargs = critic_kwargs or {}
         self.state_clip, self.clip_truncates, self.buffer_size = state_clip, clip_truncates, buffer_size
+        self.clip_terminates, self.max_rollbacks = clip_terminates, max_rollbacks
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)
@@ -231,6 +248,7 @@ class MIAgent(BaseAlgorithm):
             n_ppo_epochs=self.model_ppo_epochs,
             normalize_advantage=self.model_normalize_advantage,
             max_grad_norm=self.model_max_grad_norm,
+            l2_data=self.l2_data,
         ).to(self.device)
         self.real_data = RealTransitions(self.buffer_size, self.device)
         self.dynamics = DreamDynamics(
@@ -244,6 +262,7 @@ class MIAgent(BaseAlgorithm):
             self.real_data.initial_obs,
             self.dream_initial_fraction,
             self.clip_truncates,
+            self._halt_reward(),
         )
         self.dream_env = DreamVecEnv(
             self.dynamics, self.n_dream_envs, self.observation_space, self.action_space, self.dream_horizon, self.seed
@@ -255,15 +274,28 @@ class MIAgent(BaseAlgorithm):
             ent_coef=self.ent_coef,
             sigma_min=self.sigma_min,
             sigma_max=self.sigma_max,
+            max_rollbacks=self.max_rollbacks,
             policy_kwargs=with_normalized_obs(self.policy_kwargs) if self.normalize_policy_obs else self.policy_kwargs,
             seed=self.seed,
             device=self.device,
             **self.trpo_kwargs,
         )
         self.policy = self.trpo.policy
+        learned = [self.learned_fns, self.learned_fns.optimizer] if self.learned_fns is not None else []
+        imitation = self.imitation
+        self.model_rollback = Rollback(
+            self.transition, self.critic, imitation.value_net, imitation.transition_optimizer, imitation.critic_optimizer,
+            imitation.value_optimizer, *learned, max_rollbacks=self.max_rollbacks,
+        )  # fmt: skip
         self._queue_modules: list[ActorCriticPolicy] = []
         # seconds spent in the parts of Algorithm 1 during the current learn() (the rest is TRPO in the dream)
         self.timings = {"real_collection": 0.0, "model_imitation": 0.0}
+
+    def _halt_reward(self) -> Callable[[], float] | None:
+        """:return: With ``clip_terminates``, the reward of a dream step that leaves the real data's box; else None"""
+        if not self.clip_terminates:
+            return None
+        return pessimistic_halt_reward(self.real_data.worst_reward, self.trpo_kwargs["gamma"], self.dream_horizon)
 
     def sync_policy_normalization(self) -> None:
         """With ``normalize_policy_obs``: the policy reads states standardised by the statistics of all real data so far."""
@@ -313,16 +345,41 @@ class MIAgent(BaseAlgorithm):
         start = time.perf_counter()
         policies, history = self.queued_policies(), []
         self.imitation.train()
+        self.model_rollback.save()
+        fit = self.imitation.fit_l2(self.real_data, self.n_l2_steps, self.n_queue)
+        if self._kept(fit):
+            for key, value in fit.items():
+                self.logger.record(f"mi/{key}", value)
         for _ in range(n_updates):
             stats = self.imitation.update(self.real_data, policies)
             if self.learned_fns is not None:
                 stats.update(self.learned_fns.update(self.real_data))
-            check_finite_stats(stats, self.generation)
-            history.append(stats)
+            if self._kept(stats):
+                history.append(stats)
         self.imitation.eval()
         for key, value in mean_stats(history).items():
             self.logger.record(f"mi/{key}", value)
+        self.logger.record("mi/rollbacks", self.model_rollback.total)
         self.timings["model_imitation"] += time.perf_counter() - start
+
+    def _kept(self, stats: dict[str, float]) -> bool:
+        """
+        The recovery rule for one model update: kept if its statistics and the models' parameters are finite, else
+        rolled back to the last finite state (the batch dropped).
+
+        :param stats: The update's statistics
+        :return: Whether the update was kept
+        :raises FloatingPointError: After ``max_rollbacks`` rollbacks in a row, naming the part at fault
+        """
+        if self.model_rollback.check(all(np.isfinite(value) for value in stats.values())):
+            return True
+        if self.model_rollback.exhausted:
+            check_finite_stats(stats, self.generation, self.max_rollbacks)
+            raise FloatingPointError(
+                f"The transition model's parameters became non-finite in {self.max_rollbacks} updates in a row at "
+                f"generation {self.generation}: lower model_learning_rate / critic_learning_rate or eta."
+            )
+        return False
 
     def reset_dream(self) -> None:
         """Start fresh dream episodes from real states, so the policy's next rollouts come from the current model."""
@@ -346,6 +403,7 @@ class MIAgent(BaseAlgorithm):
             self.logger.record("dream/ep_rew_mean", safe_mean(list(self.dream_env.episode_returns)))
             self.logger.record("dream/ep_len_mean", safe_mean(list(self.dream_env.episode_lengths)))
         self.logger.record("dream/clipped_states", self.dynamics.n_clipped)
+        self.logger.record("dream/halted_steps", self.dynamics.n_halted)
         self.logger.record("mi/generation", self.generation)
         self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
@@ -432,12 +490,15 @@ class MIAgent(BaseAlgorithm):
             raise ValueError(f"{path} holds a {type(data).__name__}, not the RealTransitions of an MIAgent")
         self.real_data = data
         self.dynamics.start_states, self.dynamics.initial_states = data.all_obs, data.initial_obs
+        self.dynamics.halt_reward = self._halt_reward()
+        if self.learned_fns is not None:
+            self.learned_fns.has_terminations = data.any_terminated()
 
     def _excluded_save_params(self) -> list[str]:
         return [
             *super()._excluded_save_params(),
             "trpo", "dream_env", "dynamics", "imitation", "real_data", "transition", "critic", "learned_fns",
-            "_queue_modules", "timings",
+            "_queue_modules", "timings", "model_rollback",
         ]  # fmt: skip
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

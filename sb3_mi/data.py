@@ -63,6 +63,8 @@ class RealTransitions:
         self.generations: list[Generation] = []
         self._all_obs: th.Tensor | None = None
         self._initial_obs: th.Tensor | None = None
+        self._all_triples: tuple[th.Tensor, th.Tensor, th.Tensor] | None = None
+        self._worst_reward: float | None = None
 
     def __len__(self) -> int:
         return sum(len(chunk) for chunk in self.generations)
@@ -108,7 +110,7 @@ class RealTransitions:
         """Store an already built chunk (FIFO cap applied, the caches of all and initial states dropped); :return: it"""
         self.generations.append(chunk)
         self._enforce_cap()
-        self._all_obs = self._initial_obs = None
+        self._all_obs = self._initial_obs = self._all_triples = self._worst_reward = None
         return chunk
 
     def _enforce_cap(self) -> None:
@@ -138,6 +140,41 @@ class RealTransitions:
             starts = [c.obs[c.episode_starts] for c in self.generations if getattr(c, "episode_starts", None) is not None]
             self._initial_obs = th.cat(starts) if starts else th.empty(0)
         return self._initial_obs
+
+    def any_terminated(self) -> bool:
+        """:return: Whether any real transition kept ended its episode by termination (not by a time limit)"""
+        return any(bool(chunk.terminated.any()) for chunk in self.generations)
+
+    def worst_reward(self) -> float:
+        """:return: The lowest reward of the real transitions kept (0.0 if there are none)"""
+        if getattr(self, "_worst_reward", None) is None:
+            rewards = [float(chunk.rewards.min()) for chunk in self.generations if len(chunk) > 0]
+            self._worst_reward = min(rewards, default=0.0)
+        assert self._worst_reward is not None
+        return self._worst_reward
+
+    def sample_transitions(
+        self, n: int, last: int | None = None, generator: th.Generator | None = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """
+        :param n: Number of transitions
+        :param last: Draw from the last ``last`` generations only (None: from all stored generations)
+        :param generator: Torch generator of the draw
+        :return: ``n`` real transitions (obs, actions, next_obs) drawn uniformly
+        """
+
+        def triples(chunks: list[Generation]) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+            return tuple(th.cat([getattr(c, name) for c in chunks]) for name in ("obs", "actions", "next_obs"))  # type: ignore[return-value]
+
+        if last is not None:
+            drawn_from = triples(self.last(last))
+        else:
+            if getattr(self, "_all_triples", None) is None:
+                self._all_triples = triples(self.generations)
+            assert self._all_triples is not None
+            drawn_from = self._all_triples
+        index = th.randint(len(drawn_from[0]), (n,), generator=generator, device=self.device)
+        return drawn_from[0][index], drawn_from[1][index], drawn_from[2][index]
 
     def sample_segments(
         self, chunk: Generation, n: int, horizon: int, generator: th.Generator | None = None

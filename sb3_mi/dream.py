@@ -40,6 +40,10 @@ class DreamDynamics:
     :param clip_truncates: A dream episode whose state had to be clipped ends there, truncated (the policy's value
         bootstraps from the clipped state): a model that has run away from the data stops feeding the policy returns
         it never saw in the real env. False: the episode goes on from the clipped state
+    :param halt_reward: If given, a dream step that leaves the box of the real data (beyond the ``state_clip`` margin;
+        the observation space's own bounds do not count) ends the episode as a termination, and its reward is
+        ``halt_reward()`` instead of the reward function's: a pessimistic value of a state the model knows nothing
+        about (see :func:`pessimistic_halt_reward`), so the policy gains nothing by driving the model off its data
     """
 
     def __init__(
@@ -54,9 +58,10 @@ class DreamDynamics:
         initial_states: Callable[[], th.Tensor] | None = None,
         initial_fraction: float = 0.0,
         clip_truncates: bool = False,
+        halt_reward: Callable[[], float] | None = None,
     ) -> None:
         self.transition, self.start_states = transition, start_states
-        self.clip_truncates = clip_truncates
+        self.clip_truncates, self.halt_reward = clip_truncates, halt_reward
         self.initial_states, self.initial_fraction = initial_states, initial_fraction
         self.obs_low = th.as_tensor(observation_space.low, dtype=th.float64)
         self.obs_high = th.as_tensor(observation_space.high, dtype=th.float64)
@@ -66,7 +71,10 @@ class DreamDynamics:
         self.state_clip = state_clip
         self._bounds_for: th.Tensor | None = None
         self._bounds: tuple[th.Tensor, th.Tensor] | None = None
+        self._data_bounded: tuple[th.Tensor, th.Tensor] | None = None  # which bounds are the data's, not the space's
         self.n_clipped = 0  # dream steps whose next state had to be clipped
+        self.n_clipped_dims = th.zeros(observation_space.shape[0], dtype=th.long)  # of them, per state dimension
+        self.n_halted = 0  # dream steps that left the data's box and ended their episode (with ``halt_reward``)
 
     def draw_start_states(self, rng: np.random.Generator, n: int) -> th.Tensor:
         """:return: ``n`` real states drawn uniformly with ``rng``"""
@@ -87,9 +95,11 @@ class DreamDynamics:
         states = self.start_states()
         if self._bounds is None or self._bounds_for is not states or self._bounds[0].dtype != dtype:
             low, high = self.obs_low, self.obs_high
+            self._data_bounded = (th.zeros_like(low, dtype=th.bool), th.zeros_like(high, dtype=th.bool))
             if self.state_clip is not None:
                 data_low, data_high = states.min(dim=0).values.double(), states.max(dim=0).values.double()
                 margin = self.state_clip * (data_high - data_low)
+                self._data_bounded = (data_low - margin > low, data_high + margin < high)
                 low, high = th.max(low, data_low - margin), th.min(high, data_high + margin)
             self._bounds, self._bounds_for = (low.to(dtype), high.to(dtype)), states
         return self._bounds
@@ -101,20 +111,47 @@ class DreamDynamics:
 
         :param obs: Current states (batch, obs_dim)
         :param actions: Actions (batch, act_dim), clipped here to the action space
-        :return: Next states, rewards (float32), terminations (bool) and truncations by the clip (bool; all False unless
-            ``clip_truncates``)
+        :return: Next states, rewards (float32), terminations (bool, halts included) and truncations by the clip (bool;
+            all False unless ``clip_truncates``)
         """
         actions = th.clamp(actions.to(self.action_low.dtype), self.action_low, self.action_high).to(obs.dtype)
         next_obs = self.transition.predict_mean(obs, actions)
         low, high = self.state_bounds(obs.dtype)
         clipped = th.clamp(next_obs, low, high)
-        was_clipped = (clipped != next_obs).any(dim=-1)
+        dims_clipped = clipped != next_obs
+        was_clipped = dims_clipped.any(dim=-1)
         self.n_clipped += int(was_clipped.sum())
+        self.n_clipped_dims += dims_clipped.sum(dim=0)
         next_obs = clipped
         rewards = self.reward_fn(obs, actions, next_obs).reshape(-1).float()
         terminated = self.termination_fn(obs, actions, next_obs).reshape(-1).bool()
+        if self.halt_reward is not None and self.state_clip is not None:
+            assert self._data_bounded is not None
+            below, above = dims_clipped & (clipped == low), dims_clipped & (clipped == high)
+            halted = ((below & self._data_bounded[0]) | (above & self._data_bounded[1])).any(dim=-1)
+            self.n_halted += int(halted.sum())
+            rewards = th.where(halted, th.as_tensor(self.halt_reward(), dtype=rewards.dtype), rewards)
+            terminated = terminated | halted
         cut = was_clipped & ~terminated if self.clip_truncates else th.zeros_like(terminated)
         return next_obs, rewards, terminated, cut
+
+
+def pessimistic_halt_reward(worst_reward: Callable[[], float], gamma: float, horizon: int) -> Callable[[], float]:
+    """
+    The reward of a dream step that leaves the real data's box (:class:`DreamDynamics`, ``halt_reward``): the return of
+    receiving the worst real reward seen, ``min(0, r_min)``, at every one of the at most ``horizon`` remaining steps,
+    ``min(0, r_min) * (1 - gamma^horizon) / (1 - gamma)``. It bounds from below what the real env could give from a
+    state the model has no data for (the HALT state of MOReL, Kidambi et al. 2020, with its penalty set from the
+    data). For rewards that are never negative it is 0: the halt is an ordinary termination, the loss of all future
+    reward.
+
+    :param worst_reward: A callable giving the lowest reward of the real data so far
+    :param gamma: The policy's discount factor
+    :param horizon: The dream's episode length
+    :return: A callable giving the halt reward for the current data
+    """
+    steps = horizon if gamma == 1.0 else (1.0 - gamma**horizon) / (1.0 - gamma)
+    return lambda: min(0.0, worst_reward()) * steps
 
 
 class DreamVecEnv(VecEnv):

@@ -9,6 +9,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
 from torch import nn
 
+from sb3_mi.recovery import Rollback
+
 
 class MITRPO(TRPO):
     """
@@ -26,17 +28,28 @@ class MITRPO(TRPO):
     :param ent_coef: Entropy coefficient
     :param sigma_min: Lower bound of the policy std (in units of the action half-range)
     :param sigma_max: Upper bound of the policy std (in units of the action half-range)
+    :param max_rollbacks: A TRPO update that leaves non-finite parameters is rolled back to the last finite ones (counted in
+        ``dream/policy_rollbacks``); only this many in a row stop training
     :param kwargs: The keyword arguments of ``sb3_contrib.TRPO``
     """
 
-    def __init__(self, *args, ent_coef: float = 0.0, sigma_min: float = 0.1, sigma_max: float = 0.3, **kwargs) -> None:
-        self.sigma_min, self.sigma_max = sigma_min, sigma_max
+    def __init__(
+        self,
+        *args,
+        ent_coef: float = 0.0,
+        sigma_min: float = 0.1,
+        sigma_max: float = 0.3,
+        max_rollbacks: int = 10,
+        **kwargs,
+    ) -> None:
+        self.sigma_min, self.sigma_max, self.max_rollbacks = sigma_min, sigma_max, max_rollbacks
         super().__init__(*args, **kwargs)
         self.ent_coef = ent_coef
 
     def _setup_model(self) -> None:
         super()._setup_model()
         self.clip_std()
+        self.rollback = Rollback(self.policy, self.policy.optimizer, max_rollbacks=self.max_rollbacks)
 
     def clip_std(self) -> None:
         """Project the policy's state-independent ``log_std`` onto [log sigma_min, log sigma_max] (scaled)."""
@@ -56,12 +69,20 @@ class MITRPO(TRPO):
         return super()._compute_actor_grad(kl_div, policy_objective)
 
     def train(self) -> None:
-        super().train()
-        bad = [name for name, param in self.policy.named_parameters() if not th.isfinite(param).all()]
-        if bad:
+        bad = []
+        try:
+            super().train()
+        except ValueError:  # torch's distributions refuse the NaN parameters of a bad step (in the line search)
+            if self.rollback.finite():
+                raise
+        if not self.rollback.check():
+            bad = [name for name, param in self.policy.named_parameters() if not th.isfinite(param).all()]
+        self.logger.record("dream/policy_rollbacks", self.rollback.total)
+        if self.rollback.exhausted:
             raise FloatingPointError(
-                f"The policy's parameters {bad} became non-finite in TRPO update {self._n_updates} in the dream. Training "
-                "stopped rather than continue on NaN: check the dream's rewards (reward_fn) or lower target_kl."
+                f"The policy's parameters became non-finite in {self.max_rollbacks} TRPO updates in a row in the dream "
+                f"(update {self._n_updates}; each rolled back, the last one's {bad}). Training stopped rather than "
+                "continue on NaN: check the dream's rewards (reward_fn) or lower target_kl."
             )
         self.clip_std()
 
@@ -77,4 +98,5 @@ class MITRPO(TRPO):
             # Placeholder until ModelImitationCallback resets the dream from real start states (before any rollout).
             self._last_obs = np.zeros((self.n_envs, *self.observation_space.shape), dtype=self.observation_space.dtype)
             self._last_episode_starts = np.ones(self.n_envs, dtype=bool)
+        self.rollback.save()  # the policy as it starts (after a load too) is the last finite one
         return super()._setup_learn(total_timesteps, callback, False, tb_log_name, progress_bar)

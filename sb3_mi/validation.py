@@ -27,16 +27,36 @@ def validate_settings(agent: Any) -> None:
         raise ValueError(
             f"model_loss must be 'wgan' (Model Imitation) or 'l2' (the L2-only ablation), got {agent.model_loss!r}"
         )
+    if not isinstance(agent.max_rollbacks, int) or agent.max_rollbacks < 1:
+        raise ValueError(f"max_rollbacks must be an integer >= 1, got {agent.max_rollbacks!r}")
+    if not isinstance(agent.n_l2_steps, int) or agent.n_l2_steps < 0:
+        raise ValueError(f"n_l2_steps must be an integer >= 0, got {agent.n_l2_steps!r}")
+    if agent.l2_data not in ("queue", "all"):
+        raise ValueError(
+            f"l2_data must be 'queue' (the last q generations) or 'all' (all real data kept), got {agent.l2_data!r}"
+        )
     for name in ("eta", "lambda_gp", "delta", "ent_coef"):
         if getattr(agent, name) < 0:
             raise ValueError(f"{name} must be >= 0, got {getattr(agent, name)}")
+    validate_dream_settings(agent)
+    for name in ("reward_fn", "termination_fn"):
+        if getattr(agent, name) is not None and not callable(getattr(agent, name)):
+            raise ValueError(f"{name} must be a callable (obs, action, next_obs) -> tensor of shape (batch,), or None")
+
+
+def validate_dream_settings(agent: Any) -> None:
+    """
+    :param agent: An MIAgent whose constructor arguments are set
+    :raises ValueError: If a setting of the dream (start states, state box, how a clipped episode ends) is invalid
+    """
     if not 0.0 <= agent.dream_initial_fraction <= 1.0:
         raise ValueError(f"dream_initial_fraction must be in [0, 1], got {agent.dream_initial_fraction}")
     if agent.state_clip is not None and agent.state_clip < 0:
         raise ValueError(f"state_clip must be >= 0 or None, got {agent.state_clip}")
-    for name in ("reward_fn", "termination_fn"):
-        if getattr(agent, name) is not None and not callable(getattr(agent, name)):
-            raise ValueError(f"{name} must be a callable (obs, action, next_obs) -> tensor of shape (batch,), or None")
+    if agent.clip_terminates and agent.clip_truncates:
+        raise ValueError("clip_terminates and clip_truncates both decide how a clipped dream episode ends: choose one")
+    if agent.clip_terminates and agent.state_clip is None:
+        raise ValueError("clip_terminates ends dream episodes that leave the real data's box: it needs a state_clip")
 
 
 def validate_spaces(observation_space: spaces.Space, action_space: spaces.Space, vec_normalize: VecNormalize | None) -> None:
@@ -102,16 +122,18 @@ def check_env_fns(reward_fn: Any, termination_fn: Any, observation_space: spaces
 CRITIC_STATS = ("critic_loss", "hinge_loss", "gradient_penalty", "w1_estimate")
 
 
-def check_finite_stats(stats: dict[str, float], generation: int) -> None:
+def check_finite_stats(stats: dict[str, float], generation: int, n_rollbacks: int = 0) -> None:
     """
     :param stats: The statistics of one model-imitation update
     :param generation: The current generation, for the message
+    :param n_rollbacks: The rollbacks in a row that came before (for the message)
     :raises FloatingPointError: If a statistic is NaN or infinite, naming the model (critic or transition) that produced it
     """
     bad = sorted(key for key, value in stats.items() if not np.isfinite(value))
     if bad:
         part = "critic" if any(key in CRITIC_STATS for key in bad) else "transition"
+        after = f" in {n_rollbacks} updates in a row (each rolled back)" if n_rollbacks else ""
         raise FloatingPointError(
-            f"The {part} model produced non-finite values ({', '.join(bad)}) at generation {generation}. "
+            f"The {part} model produced non-finite values ({', '.join(bad)}) at generation {generation}{after}. "
             "Training stopped rather than continue on NaN: lower model_learning_rate / critic_learning_rate or eta."
         )

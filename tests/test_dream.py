@@ -120,3 +120,42 @@ def test_runaway_dream_states_are_clipped_counted_and_optionally_cut(clip_trunca
         assert dones.all() and all(info["TimeLimit.truncated"] for info in infos)
     else:
         assert not dones.any()
+
+
+def test_pessimistic_halt_reward():
+    from sb3_mi.dream import pessimistic_halt_reward
+
+    # worst real reward -2, gamma 0.5, 3 steps left at most: -2 * (1 + 0.5 + 0.25)
+    assert pessimistic_halt_reward(lambda: -2.0, 0.5, 3)() == pytest.approx(-3.5)
+    assert pessimistic_halt_reward(lambda: -2.0, 1.0, 3)() == pytest.approx(-6.0)
+    assert pessimistic_halt_reward(lambda: 1.0, 0.99, 200)() == 0.0  # rewards never negative: a plain termination
+
+
+def test_leaving_the_data_box_halts_with_the_pessimistic_reward():
+    from conftest import TINY
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, clip_terminates=True, state_clip=0.1, **TINY).learn(200)
+    halt = agent.dynamics.halt_reward()
+    assert halt == pytest.approx(agent.real_data.worst_reward() * (1 - 0.99**50) / (1 - 0.99)) and halt < -100
+    dream: DreamVecEnv = agent.dream_env
+    dream.reset()
+    states = dream.states.clone()
+    # with state_clip 0.1 the data's box bounds thdot from below (above the space's -8): thdot running away is a halt
+    agent.dynamics.state_bounds()
+    assert agent.dynamics._data_bounded[0][2]  # the lower bound of thdot (-7.996: the data's -6.65 minus 10% of its range)
+    with th.no_grad():
+        agent.transition.net[-1].bias[: agent.transition.obs_dim] = 0.0
+        agent.transition.net[-1].weight[: agent.transition.obs_dim] = 0.0
+    _, _, terminated, _ = agent.dynamics.step(states, th.zeros(len(states), 1))
+    assert not terminated.any()  # the model predicts no change: inside the box, nothing halts
+    with th.no_grad():
+        agent.transition.net[-1].bias[2] = -1e4  # thdot runs away
+    next_obs, rewards, terminated, truncated = agent.dynamics.step(states, th.zeros(len(states), 1))
+    assert terminated.all() and not truncated.any() and th.allclose(rewards, th.full_like(rewards, halt))
+    assert agent.dynamics.n_halted == len(states)
+    # with state_clip 1 the box of thdot is the space's +-8 (the real env clips thdot there too): clipped, no halt
+    agent.dynamics.state_clip, agent.dynamics._bounds = 1.0, None
+    agent.dynamics.state_bounds()
+    assert not agent.dynamics._data_bounded[0][2]
+    next_obs, _, terminated, _ = agent.dynamics.step(states, th.zeros(len(states), 1))
+    assert not terminated.any() and th.allclose(next_obs[:, 2], th.full_like(next_obs[:, 2], -8.0))

@@ -10,7 +10,7 @@ from torch import nn
 
 from sb3_mi.data import steps_to_end
 from sb3_mi.dynamics.critic import Critic, gradient_penalty, hinge_loss, wasserstein_estimate
-from sb3_mi.dynamics.imitation import gae, ppo_objective, transition_loss
+from sb3_mi.dynamics.imitation import LOG_RATIO_BOUND, gae, ppo_objective, transition_loss
 from sb3_mi.dynamics.normalizer import RunningNormalizer
 from sb3_mi.dynamics.transition import GaussianTransition
 
@@ -66,6 +66,19 @@ def test_ppo_objective_eq_obj_ppo():
     r = [math.exp(0.5), 1.0, math.exp(-0.5)]
     expected = (min(r[0] * 1, 1.2 * 1) + 2.0 + min(r[2] * -1, 0.8 * -1)) / 3
     assert ppo_objective(log_prob, old, adv, 0.2).item() == pytest.approx(expected)
+
+
+def test_ppo_objective_is_finite_on_extreme_log_probs():
+    # A model whose std sits at its floor: one noisy batch gives log-ratios of +-500, exp(500) overflows float32
+    log_prob = th.tensor([500.0, -500.0, 300.0], requires_grad=True)
+    old = th.zeros(3)
+    adv = th.tensor([-1.0, 1.0, -2.0])  # A < 0 with r >> 1: the unclipped branch r * A is the one min() keeps
+    objective = ppo_objective(log_prob, old, adv, 0.2)
+    objective.backward()
+    assert th.isfinite(objective) and th.isfinite(log_prob.grad).all()
+    bound = math.exp(LOG_RATIO_BOUND)
+    assert objective.item() == pytest.approx((-bound + 0.8 * 1.0 - 2 * bound) / 3, rel=1e-5)
+    assert log_prob.grad.abs().max() == 0.0  # past the bound the ratio is constant: no gradient flows
 
 
 def test_transition_loss_eq_tloss():

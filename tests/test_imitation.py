@@ -29,6 +29,13 @@ def pendulum_data():
     return env, data
 
 
+class RandomPolicy:
+    """Uniform torques on Pendulum's [-2, 2]."""
+
+    def get_distribution(self, obs):
+        return th.distributions.Uniform(-2 * th.ones(obs.shape[0], 1), 2 * th.ones(obs.shape[0], 1))
+
+
 def make_models(env, data):
     th.manual_seed(0)
     transition = GaussianTransition(env.observation_space, env.action_space, net_arch=[32, 32])
@@ -66,10 +73,6 @@ def test_one_ppo_update_raises_the_pseudo_reward(pendulum_data):
         critic.net[0].weight[0, -3] = 1.0
     imitation = ModelImitation(transition, critic, never_terminates, eta=0.0, learning_rate=3e-3, horizon=5, batch_size=128)
 
-    class RandomPolicy:
-        def get_distribution(self, obs):
-            return th.distributions.Uniform(-2 * th.ones(obs.shape[0], 1), 2 * th.ones(obs.shape[0], 1))
-
     chunk = data.generations[0]
     starts, lengths = data.sample_segments(chunk, 256, 5, generator=th.Generator().manual_seed(1))
     low, high = -2 * th.ones(1), 2 * th.ones(1)
@@ -98,3 +101,54 @@ def test_l2_ablation_fits_the_real_next_state(pendulum_data):
         stats = imitation.update(data, [None])  # the L2 ablation rolls no policy out: only the queue's length counts
     assert "critic_loss" not in stats
     assert transition.l2_loss(chunk.obs, chunk.actions, chunk.next_obs).item() < 0.2 * before
+
+
+def two_generations(env, data):
+    """The random-action data as generation 0, and a generation 1 in which the torque is always +2."""
+    two = RealTransitions()
+    two.append(data.generations[0])
+    obs, _ = env.reset(seed=1)
+    rows = []
+    for _ in range(400):
+        next_obs, reward, terminated, truncated, _ = env.step(np.array([2.0], dtype=np.float32))
+        rows.append((obs, np.array([2.0], dtype=np.float32), reward, next_obs, terminated, truncated))
+        obs = env.reset()[0] if terminated or truncated else next_obs
+    two.add(1, *[np.array([r[i] for r in rows])[:, None] for i in range(6)])
+    return two
+
+
+@pytest.mark.parametrize("model_loss", ["l2", "wgan"])
+def test_l2_data_all_draws_the_l2_rows_from_every_generation(pendulum_data, model_loss):
+    env, data = pendulum_data
+    two = two_generations(env, data)
+    old = two.generations[0].obs
+    seen = {}
+    for l2_data in ("queue", "all"):
+        transition, critic = make_models(env, two)
+        imitation = ModelImitation(transition, critic, never_terminates, model_loss=model_loss, horizon=5, l2_data=l2_data)
+
+        def record(fake, obs, actions, next_obs, key=l2_data):
+            seen[key] = obs
+            return {}
+
+        imitation.transition_step = record
+        imitation.update(two, [RandomPolicy()])  # a queue of one policy: the WGAN side sees generation 1 only
+        from_old = (seen[l2_data][:, None, :] == old[None, :, :]).all(-1).any(-1)
+        seen[l2_data] = from_old.float().mean().item()
+    assert seen["queue"] == 0.0
+    assert 0.3 < seen["all"] < 0.7  # half the real data is generation 0
+
+
+def test_l2_data_all_keeps_the_fit_of_an_old_generation(pendulum_data):
+    env, data = pendulum_data
+    two = two_generations(env, data)
+    old = two.generations[0]
+    errors = {}
+    for l2_data in ("queue", "all"):
+        transition, critic = make_models(env, two)
+        imitation = ModelImitation(transition, critic, never_terminates, model_loss="l2", learning_rate=3e-3, horizon=5,
+                                   l2_data=l2_data)  # fmt: skip
+        for _ in range(150):
+            imitation.update(two, [None])  # a queue of one: the last generation (always +2 torque)
+        errors[l2_data] = transition.l2_loss(old.obs, old.actions, old.next_obs).item()
+    assert errors["all"] < 0.5 * errors["queue"], errors

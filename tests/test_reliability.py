@@ -73,12 +73,68 @@ def test_keyboard_interrupt_leaves_a_usable_agent(tiny, tmp_path):
     assert MIAgent.load(tmp_path / "interrupted.zip").num_timesteps == 300
 
 
-def test_non_finite_model_stops_training_naming_the_part(tiny):
-    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny)
-    with th.no_grad():
+def test_non_finite_model_stops_after_max_rollbacks_naming_the_part(tiny):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, max_rollbacks=3, **tiny)
+    with th.no_grad():  # no finite state to go back to: every update fails, and the third in a row stops training
         agent.critic.net[0].weight.fill_(float("nan"))
-    with pytest.raises(FloatingPointError, match=r"The critic model produced non-finite values .* at generation 1"):
+    with pytest.raises(FloatingPointError, match=r"The critic model produced non-finite values .* at generation 1 in 3 up"):
         agent.learn(400)
+
+
+def poison_critic(agent: MIAgent, bad_updates: set[int]) -> None:
+    """The critic returns NaN throughout the chosen model updates (counted from 0), as a bad batch would make it."""
+    update, forward, count = agent.imitation.update, agent.critic.forward, {"update": -1}
+
+    def counted_update(*args, **kwargs):
+        count["update"] += 1
+        return update(*args, **kwargs)
+
+    def poisoned_forward(features):
+        out = forward(features)
+        return out * float("nan") if count["update"] in bad_updates else out
+
+    agent.imitation.update, agent.critic.forward = counted_update, poisoned_forward
+
+
+def test_non_finite_model_update_is_rolled_back_and_training_goes_on(tiny):
+    from stable_baselines3.common.logger import configure
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny)  # 3 model updates a generation
+    agent.set_logger(configure(None, []))
+    poison_critic(agent, bad_updates={1, 4, 5})
+    agent.learn(800)  # 4 generations, 12 updates: 3 of them bad
+    assert agent.model_rollback.total == 3 and agent.logger.name_to_value.get("mi/rollbacks", 3) == 3
+    for module in (agent.transition, agent.critic, agent.imitation.value_net):
+        assert all(th.isfinite(p).all() for p in module.parameters())
+    assert agent.num_timesteps == 800
+
+
+def test_rolled_back_update_restores_the_last_finite_state(tiny):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny).learn(200)
+    before = {k: v.clone() for k, v in agent.transition.state_dict().items()}
+    critic_before = {k: v.clone() for k, v in agent.critic.state_dict().items()}
+    poison_critic(agent, bad_updates={0, 1, 2})
+    agent.train_transition(3)  # every update of the batch poisoned: all three dropped
+    assert all(th.equal(before[k], v) for k, v in agent.transition.state_dict().items())
+    assert all(th.equal(critic_before[k], v) for k, v in agent.critic.state_dict().items())
+    assert agent.model_rollback.total == 3
+
+
+def test_non_finite_policy_update_in_the_dream_is_rolled_back(tiny):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny)
+    reward_fn, calls = agent.dynamics.reward_fn, {"n": 0}
+    n_steps = agent.trpo.n_steps
+
+    def poisoned_reward(obs, action, next_obs):  # NaN rewards through the whole rollout of the 2nd TRPO iteration
+        calls["n"] += 1
+        reward = reward_fn(obs, action, next_obs)
+        return reward * float("nan") if n_steps < calls["n"] <= 2 * n_steps else reward
+
+    agent.dynamics.reward_fn = poisoned_reward
+    agent.learn(600)
+    assert agent.trpo.rollback.total == 1
+    assert all(th.isfinite(p).all() for p in agent.policy.parameters())
+    assert agent.num_timesteps == 600
 
 
 def test_non_finite_policy_stops_training(tiny):

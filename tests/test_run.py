@@ -135,7 +135,7 @@ def test_learned_reward_for_an_unknown_env(tiny):
     with pytest.warns(UserWarning, match="learned reward and a learned termination"):
         agent = MIAgent("MlpPolicy", Drift(), seed=0, **tiny)
     agent.learn(400)
-    assert agent.learned_fns is not None and not bool(agent.learned_fns.has_terminations)
+    assert agent.learned_fns is not None and not agent.learned_fns.has_terminations
     chunk = agent.real_data.generations[-1]
     predicted = agent.learned_fns.reward_fn(chunk.obs, chunk.actions, chunk.next_obs)
     assert predicted.shape == chunk.rewards.shape

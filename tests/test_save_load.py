@@ -81,3 +81,52 @@ def test_a_zip_saved_by_version_0_1_0_loads():
     agent.load_replay_buffer(path.with_suffix(".real.pkl"))
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs)
+
+
+class Fall(gym.Env):
+    """An env no reward or termination function is registered for: MIAgent learns both (it terminates at |x| > 1)."""
+
+    observation_space = gym.spaces.Box(-10, 10, (2,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = self.np_random.uniform(-0.5, 0.5, (2,)).astype(np.float32)
+        return self.x.copy(), {}
+
+    def step(self, action):
+        self.x = (self.x + np.array([0.1 * action[0], 0.05], dtype=np.float32)).astype(np.float32)
+        return self.x.copy(), float(-abs(self.x[0])), bool(abs(self.x[0]) > 1 or abs(self.x[1]) > 1), False, {}
+
+
+def test_sb3_parameter_round_trip_with_learned_reward_and_termination(tiny, tmp_path):
+    """What SB3's own test_save_load does to every algorithm: every tensor of get_parameters() perturbed and set back."""
+    from collections import OrderedDict
+    from copy import deepcopy
+
+    with pytest.warns(UserWarning, match="learned reward and a learned termination"):
+        model = MIAgent("MlpPolicy", Fall(), seed=0, **tiny)
+    model.learn(400)
+    assert model.learned_fns is not None and model.learned_fns.has_terminations
+    original = deepcopy(model.get_parameters())
+    assert all(t.is_floating_point() for name, p in original.items() if "optim" not in name for t in p.values())
+    random_params = {
+        name: params if "optim" in name else OrderedDict((key, th.rand_like(value)) for key, value in params.items())
+        for name, params in original.items()
+    }
+    model.set_parameters(random_params, exact_match=True)
+    new = model.get_parameters()
+    for name in new:
+        if "optim" not in name:
+            for key, value in new[name].items():
+                assert not th.allclose(original[name][key], value), f"{name}.{key} did not change"
+                assert th.equal(value, random_params[name][key]), f"{name}.{key} did not round-trip exactly"
+    model.save(tmp_path / "mi.zip")
+    model.save_replay_buffer(tmp_path / "real.pkl")
+    loaded = MIAgent.load(tmp_path / "mi.zip", env=Fall())
+    for name, params in loaded.get_parameters().items():
+        if "optim" not in name:
+            assert all(th.equal(value, new[name][key]) for key, value in params.items())
+    assert not loaded.learned_fns.has_terminations  # a property of the real data: it comes back with them
+    loaded.load_replay_buffer(tmp_path / "real.pkl")
+    assert loaded.learned_fns.has_terminations

@@ -132,6 +132,19 @@ def gae(rewards: th.Tensor, values: th.Tensor, valid: th.Tensor, gamma: float, g
     return advantages
 
 
+LOG_RATIO_BOUND = 20.0
+"""|log r_t| is bounded by this before the exp: e^20 ~ 5e8 is far beyond any ratio the clipped objective can use, and
+float32 overflows at e^88 (a model whose std sits near its floor gives log-ratios of hundreds on one noisy batch)."""
+
+
+def probability_ratio(log_prob: th.Tensor, old_log_prob: th.Tensor) -> th.Tensor:
+    """
+    :return: r_t = T_phi / T_phi_old = exp(log_prob - old_log_prob), its log bounded by ``LOG_RATIO_BOUND`` first (past the
+        bound the ratio is constant: no gradient flows through a ratio that large, as none flows through a clipped one)
+    """
+    return th.exp((log_prob - old_log_prob).clamp(-LOG_RATIO_BOUND, LOG_RATIO_BOUND))
+
+
 def ppo_objective(log_prob: th.Tensor, old_log_prob: th.Tensor, advantages: th.Tensor, clip_range: float) -> th.Tensor:
     """
     L_PPO of Eq. (obj_ppo): E_t[min(r_t A_t, clip(r_t, 1 - eps, 1 + eps) A_t)], r_t = T_phi(s_{t+1}|s_t,a_t) / T_phi_old(...).
@@ -142,7 +155,7 @@ def ppo_objective(log_prob: th.Tensor, old_log_prob: th.Tensor, advantages: th.T
     :param clip_range: epsilon
     :return: Scalar objective, to maximise
     """
-    ratio = th.exp(log_prob - old_log_prob)
+    ratio = probability_ratio(log_prob, old_log_prob)
     return th.min(ratio * advantages, th.clamp(ratio, 1 - clip_range, 1 + clip_range) * advantages).mean()
 
 
@@ -178,6 +191,10 @@ class ModelImitation(nn.Module):
         The score-function gradient of the PPO term grows as 1 / sigma while the critic teaches the model to shrink
         its noise: the clip keeps one noisy batch from undoing what the L2 term fitted
     :param value_net_arch: Hidden sizes of the value network
+    :param l2_data: The real data of the L2 term: ``"queue"``, the segments of the last q generations that the critic
+        also sees (Algorithm 1, line 8, read literally), or ``"all"``, as many single transitions drawn uniformly from
+        all real data kept (as SLBO and ME-TRPO fit their models), so the model does not forget the states that older
+        policies visited while the dream still starts from them. The WGAN term matches the queue's mixture either way
     """
 
     def __init__(
@@ -200,12 +217,14 @@ class ModelImitation(nn.Module):
         normalize_advantage: bool = False,
         max_grad_norm: float | None = 0.5,
         value_net_arch: Sequence[int] = (64, 64),
+        l2_data: str = "queue",
     ) -> None:
         super().__init__()
         self.transition, self.critic, self.termination_fn = transition, critic, termination_fn
         self.horizon, self.batch_size, self.eta, self.delta, self.lambda_gp = horizon, batch_size, eta, delta, lambda_gp
         self.model_loss, self.clip_range, self.gamma, self.gae_lambda = model_loss, clip_range, gamma, gae_lambda
         self.n_ppo_epochs, self.normalize_advantage, self.max_grad_norm = n_ppo_epochs, normalize_advantage, max_grad_norm
+        self.l2_data = l2_data
         self.value_net = mlp(transition.obs_dim + transition.act_dim + 1, 1, value_net_arch, nn.Tanh, spectral_norm=False)
         self.transition_optimizer = th.optim.Adam(transition.parameters(), lr=learning_rate)
         self.critic_optimizer = th.optim.Adam(critic.parameters(), lr=critic_learning_rate, betas=(0.5, 0.9))
@@ -304,6 +323,26 @@ class ModelImitation(nn.Module):
             nn.utils.clip_grad_norm_(self.transition.parameters(), self.max_grad_norm)
         self.transition_optimizer.step()
 
+    def fit_l2(self, data: RealTransitions, n_steps: int, n_queue: int) -> dict[str, float]:
+        """
+        ``n_steps`` steps of the transition on the L2 term alone (eta L_l2 of Eq. (tloss)), each on ``batch_size *
+        horizon`` real transitions drawn from the data of ``l2_data`` (the last ``n_queue`` generations, or all): a
+        supervised fit of the model's mean that the model-imitation updates then refine. Without it the model gets only
+        n_transition Adam steps a generation, too few to fit even its own data (see MIAgent's ``n_l2_steps``).
+
+        :param data: The real transitions
+        :param n_steps: Number of steps
+        :param n_queue: q, the window of generations when ``l2_data="queue"``
+        :return: Statistics to log (the L2 loss before and after)
+        """
+        last = None if self.l2_data == "all" else n_queue
+        losses = []
+        for _ in range(n_steps):
+            loss = self.transition.l2_loss(*data.sample_transitions(self.batch_size * self.horizon, last=last))
+            self._step_transition(self.eta * loss)
+            losses.append(loss.item())
+        return {"l2_fit_first": losses[0], "l2_fit_last": losses[-1]} if losses else {}
+
     def transition_step(
         self, fake: Segments | None, real_obs: th.Tensor, real_actions: th.Tensor, real_next: th.Tensor
     ) -> dict:
@@ -344,7 +383,7 @@ class ModelImitation(nn.Module):
         value_loss.backward()
         self.value_optimizer.step()
         with th.no_grad():
-            ratio = th.exp(log_prob - old_log_prob)
+            ratio = probability_ratio(log_prob, old_log_prob)
         stats.update(
             pseudo_reward=rewards[valid].mean().item(),
             ppo_objective=ppo.item(),
@@ -373,6 +412,8 @@ class ModelImitation(nn.Module):
             fake_features = Critic.features(self.transition, *fake.rows("obs", "actions", "next_obs"))
             stats.update(self.critic_step(real_features, fake_features))
             stats["synthetic_steps"] = float(fake.valid.sum().item())
+        if self.l2_data == "all":
+            real_obs, real_actions, real_next = data.sample_transitions(len(real_obs))
         stats.update(self.transition_step(fake, real_obs, real_actions, real_next))
         return stats
 

@@ -30,13 +30,24 @@ class LearnedEnvFns(nn.Module):
         batch_size: int = 256,
     ) -> None:
         super().__init__()
-        self.transition = transition
+        # not a sub-module: the transition is saved and loaded as itself, and must not come back a second time (with
+        # other values) inside this module's state dict
+        self.__dict__["transition"] = transition
         in_dim = 2 * transition.obs_dim + transition.act_dim
         self.reward_net = mlp(in_dim, 1, net_arch, nn.ReLU, spectral_norm=False)
         self.termination_net = mlp(in_dim, 1, net_arch, nn.ReLU, spectral_norm=False)
-        self.register_buffer("has_terminations", th.zeros((), dtype=th.bool))
+        # a property of the real data, not a parameter: kept out of the state dict (whose tensors SB3 treats as floats)
+        self.has_terminations = False
         self.batch_size = batch_size
         self.optimizer = th.optim.Adam([*self.reward_net.parameters(), *self.termination_net.parameters()], lr=learning_rate)
+
+    def _load_from_state_dict(self, state_dict: dict, prefix: str, *args, **kwargs) -> None:
+        # zips of sb3-mi 0.2 and older kept the flag as a bool buffer, and a copy of the transition
+        if (flag := state_dict.pop(prefix + "has_terminations", None)) is not None:
+            self.has_terminations = bool(flag)
+        for key in [key for key in state_dict if key.startswith(prefix + "transition.")]:
+            del state_dict[key]
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @th.no_grad()
     def reward_fn(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
@@ -46,7 +57,7 @@ class LearnedEnvFns(nn.Module):
     @th.no_grad()
     def termination_fn(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
         """:return: Whether each triple ends its episode (classifier probability > 0.5), shape (batch,) bool"""
-        if not bool(self.has_terminations):
+        if not self.has_terminations:
             return th.zeros(obs.shape[0], dtype=th.bool, device=obs.device)
         return self.termination_net(Critic.features(self.transition, obs, action, next_obs)).squeeze(-1) > 0.0
 
@@ -62,7 +73,7 @@ class LearnedEnvFns(nn.Module):
         features = Critic.features(self.transition, chunk.obs[idx], chunk.actions[idx], chunk.next_obs[idx])
         reward_loss = F.mse_loss(self.reward_net(features).squeeze(-1), chunk.rewards[idx].float())
         terminated = chunk.terminated[idx].float()
-        self.has_terminations |= bool(chunk.terminated.any())
+        self.has_terminations = data.any_terminated()
         termination_loss = F.binary_cross_entropy_with_logits(self.termination_net(features).squeeze(-1), terminated)
         self.optimizer.zero_grad()
         (reward_loss + termination_loss).backward()
