@@ -45,7 +45,7 @@ from sb3_mi.zoo import HYPERPARAMS_DIR, hyperparams_path
 TINY: dict[str, dict[str, Any]] = {
     "mi": dict(
         n_real_steps=200, n_epochs=1, n_transition=2, n_policy=1, n_steps=32, batch_size=32, n_critic_updates=1,
-        n_dream_envs=4, dream_horizon=50, model_batch_size=16, horizon=5, policy_kwargs="dict(net_arch=[16])",
+        n_l2_steps=5, n_dream_envs=4, dream_horizon=50, model_batch_size=16, horizon=5, policy_kwargs="dict(net_arch=[16])",
         transition_kwargs="dict(net_arch=[32, 32])", critic_kwargs="dict(net_arch=[32])",
     ),
     "trpo": dict(n_steps=64, batch_size=64, n_critic_updates=1, cg_max_steps=5, policy_kwargs="dict(net_arch=[16])"),

@@ -84,7 +84,7 @@ class MIAgent(BaseAlgorithm):
     :param model_clip_range: Clip range of the transition's PPO ratio
     :param model_normalize_advantage: Standardise the advantages of the transition's PPO (see :class:`ModelImitation`)
     :param model_max_grad_norm: Gradient-norm clip of the transition's updates (None: off)
-    :param n_l2_steps: Steps of the transition on the L2 term alone before each epoch's n_transition model-imitation
+    :param n_l2_steps: Steps of the transition on the L2 term alone after each real collection, before the model-imitation
         updates (not in the paper: its n_transition updates alone leave the model unfitted, see CHANGELOG.md)
     :param l2_data: Real data of the L2 term of Eq. (tloss): ``"queue"`` (the last q generations, Algorithm 1 line 8)
         or ``"all"`` (uniform over all real data kept, as SLBO and ME-TRPO fit their models; see :class:`ModelImitation`)
@@ -155,8 +155,8 @@ class MIAgent(BaseAlgorithm):
         model_clip_range: float = 0.2,
         model_normalize_advantage: bool = False,
         model_max_grad_norm: float | None = 0.5,
-        n_l2_steps: int = 0,
-        l2_data: str = "queue",
+        n_l2_steps: int = 500,
+        l2_data: str = "all",
         reward_fn: Any = None,
         termination_fn: Any = None,
         transition_kwargs: dict[str, Any] | None = None,
@@ -346,10 +346,6 @@ class MIAgent(BaseAlgorithm):
         policies, history = self.queued_policies(), []
         self.imitation.train()
         self.model_rollback.save()
-        fit = self.imitation.fit_l2(self.real_data, self.n_l2_steps, self.n_queue)
-        if self._kept(fit):
-            for key, value in fit.items():
-                self.logger.record(f"mi/{key}", value)
         for _ in range(n_updates):
             stats = self.imitation.update(self.real_data, policies)
             if self.learned_fns is not None:
@@ -360,6 +356,23 @@ class MIAgent(BaseAlgorithm):
         for key, value in mean_stats(history).items():
             self.logger.record(f"mi/{key}", value)
         self.logger.record("mi/rollbacks", self.model_rollback.total)
+        self.timings["model_imitation"] += time.perf_counter() - start
+
+    def fit_transition(self) -> None:
+        """
+        Fit the transition's mean to the real data by the L2 term alone, ``n_l2_steps`` steps after each real collection
+        (before the model-imitation updates refine it; not in the paper, see CHANGELOG.md).
+        """
+        if self.n_l2_steps == 0:
+            return
+        start = time.perf_counter()
+        self.imitation.train()
+        self.model_rollback.save()
+        fit = self.imitation.fit_l2(self.real_data, self.n_l2_steps, self.n_queue)
+        if self._kept(fit):
+            for key, value in fit.items():
+                self.logger.record(f"mi/{key}", value)
+        self.imitation.eval()
         self.timings["model_imitation"] += time.perf_counter() - start
 
     def _kept(self, stats: dict[str, float]) -> bool:

@@ -20,6 +20,7 @@ class ModelImitationCallback(BaseCallback):
         for generation i = 0, 1, 2, ...                      (until total_timesteps real steps)
             collect D_i in the real env with pi_theta         (line 4; the user's callbacks see these steps)
             push pi_theta into the queue Q_pi of length q     (line 5)
+            fit the model's mean by the L2 term, n_l2_steps   (not in the paper: MIAgent's n_l2_steps)
             for N epochs:                                     (line 6)
                 n_transition model-imitation updates          (lines 7-9: Eq. (tloss) and Eq. (hinge-wgan-kai))
                 reset the dream from real start states
@@ -59,6 +60,7 @@ class ModelImitationCallback(BaseCallback):
                     return
                 agent.push_policy()  # line 5
                 agent.sync_policy_normalization()  # normalize_policy_obs: the pushed copy keeps the statistics it used
+                agent.fit_transition()
             agent.train_transition(agent.n_transition)  # lines 7-9
             agent.reset_dream()
             self.epoch += 1

@@ -15,6 +15,7 @@ TINY = dict(
     model_batch_size=16,
     horizon=5,
     n_critic_updates=1,
+    n_l2_steps=5,
     policy_kwargs=dict(net_arch=[16]),
     transition_kwargs=dict(net_arch=[32, 32]),
     critic_kwargs=dict(net_arch=[32]),

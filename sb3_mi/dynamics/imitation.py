@@ -217,7 +217,7 @@ class ModelImitation(nn.Module):
         normalize_advantage: bool = False,
         max_grad_norm: float | None = 0.5,
         value_net_arch: Sequence[int] = (64, 64),
-        l2_data: str = "queue",
+        l2_data: str = "all",
     ) -> None:
         super().__init__()
         self.transition, self.critic, self.termination_fn = transition, critic, termination_fn
