@@ -152,30 +152,34 @@ class Diagnosis(BaseCallback):
 
 
 def plot(rows: list[dict[str, Any]], path: Path) -> None:
-    """Per-seed curves against real steps, one panel a quantity."""
+    """Per-seed curves against real steps, one panel a quantity, one line style a variant (``label``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("eval_return", "deterministic return"), ("dream/ep_rew_mean", "dream return"),
-              ("clipped_steps", "clipped dream steps"), ("model_err_fresh_1", "1-step error, fresh data"),
-              ("model_err_fresh_k", "k-step error, fresh data"), ("mi/w1_estimate", "critic W1 estimate"),
-              ("ppo_grad_share", "PPO share of the gradient"),
-              ("starts_near_fitted", "dream starts near fitted data")]  # fmt: skip
+    panels = [("eval_return", "deterministic return (5 episodes)"), ("gap_dream", "dream return, 200 steps from fresh states"),
+              ("clipped_steps", "clipped dream steps a generation"), ("model_err_fitted_1", "1-step error, fitted data"),
+              ("model_err_fresh_1", "1-step error, fresh data"), ("model_err_fresh_k", "10-step error, fresh data"),
+              ("mi/w1_estimate", "critic W1 estimate"), ("ppo_grad_share", "PPO share of the gradient")]  # fmt: skip
+    labels = sorted({r.get("label", "mi") for r in rows})
+    seeds = sorted({r["seed"] for r in rows})
+    colors = {seed: f"C{i}" for i, seed in enumerate(seeds)}
     fig, axes = plt.subplots(2, 4, figsize=(18, 7))
     for ax, (key, title) in zip(axes.flat, panels, strict=True):
-        for seed in sorted({r["seed"] for r in rows}):
-            points = [(r["real_steps"], r[key]) for r in rows if r["seed"] == seed and r.get(key) is not None]
-            if points:
-                ax.plot(*zip(*points, strict=True), marker=".", label=f"seed {seed}")
-        ax.set_title(title)
+        for style, label in zip(("-", "--", ":", "-."), labels, strict=False):
+            for seed in seeds:
+                points = [(r["real_steps"], r[key]) for r in rows
+                          if r["seed"] == seed and r.get("label", "mi") == label and r.get(key) is not None]  # fmt: skip
+                if points:
+                    ax.plot(*zip(*points, strict=True), style, color=colors[seed], marker=".", label=f"{label}, seed {seed}")
+        ax.set_title(title, fontsize=9)
         ax.set_xlabel("real steps")
         if key.startswith("model_err") or key == "clipped_steps":
             ax.set_yscale("symlog", linthresh=0.01 if key.startswith("model") else 100)
-    axes.flat[0].legend(fontsize=7)
+    axes.flat[0].legend(fontsize=6)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=80)
     print(f"wrote {path}")
 
 

@@ -104,7 +104,25 @@ def summary_table(rows: list[Row]) -> str:
     return "\n\n".join(out)
 
 
-def plot_curves(rows: list[Row], path: str | Path, title: str | None = None, log_x: bool = False) -> Path:
+def per_seed_table(rows: list[Row]) -> str:
+    """:return: A markdown table per (env, algo): one line per seed, one column per budget, the seed's evaluated return"""
+    out = []
+    for (env, algo), by_budget in sorted(aggregate(rows).items()):
+        budgets = sorted(by_budget)
+        by_seed = {b: dict(zip(by_budget[b]["seeds"], by_budget[b]["returns"], strict=True)) for b in budgets}
+        seeds = sorted({seed for b in budgets for seed in by_seed[b]})
+        lines = [f"{env} {algo}: per seed", "", "| seed | " + " | ".join(f"{b:,}" for b in budgets) + " |"]
+        lines.append("|" + "---|" * (len(budgets) + 1))
+        for seed in seeds:
+            cells = [f"{by_seed[b][seed]:.1f}" if seed in by_seed[b] else "" for b in budgets]
+            lines.append(f"| {seed} | " + " | ".join(cells) + " |")
+        out.append("\n".join(lines))
+    return "\n\n".join(out)
+
+
+def plot_curves(
+    rows: list[Row], path: str | Path, title: str | None = None, log_x: bool = False, per_seed: bool = False
+) -> Path:
     """
     Plot the mean evaluated return against real env steps, one line per algorithm, with the min-max band over seeds.
 
@@ -112,6 +130,7 @@ def plot_curves(rows: list[Row], path: str | Path, title: str | None = None, log
     :param path: Where to write the PNG (parent folders are created)
     :param title: Figure title (default: the env id)
     :param log_x: Logarithmic x axis
+    :param per_seed: Also draw each seed's own curve (thin lines), so a seed that falls back shows
     :return: The path written
     """
     import matplotlib
@@ -132,6 +151,11 @@ def plot_curves(rows: list[Row], path: str | Path, title: str | None = None, log
         low = [by_budget[b]["min"] for b in budgets]
         high = [by_budget[b]["max"] for b in budgets]
         ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2)
+        if per_seed:
+            by_seed = {b: dict(zip(by_budget[b]["seeds"], by_budget[b]["returns"], strict=True)) for b in budgets}
+            for seed in sorted({seed for b in budgets for seed in by_seed[b]}):
+                points = [(by_budget[b]["real_steps"], by_seed[b][seed]) for b in budgets if seed in by_seed[b]]
+                ax.plot(*zip(*points, strict=True), color=line.get_color(), lw=0.7, alpha=0.6)
     if log_x:
         ax.set_xscale("log")
     ax.set_xlabel("real env steps")
@@ -147,11 +171,14 @@ def plot_curves(rows: list[Row], path: str | Path, title: str | None = None, log
     return path
 
 
-def print_report(rows: list[Row], env_id: str, plot: Path | None = None, log_x: bool = False) -> None:
-    """Print the summary table of one env's rows and, if ``plot`` is given, write their learning curves there."""
+def print_report(rows: list[Row], env_id: str, plot: Path | None = None, log_x: bool = False, per_seed: bool = False) -> None:
+    """Print the summary table of one env's rows (and per seed) and, if ``plot`` is given, write their learning curves."""
     print(summary_table(rows))
+    if per_seed:
+        print("\n" + per_seed_table(rows))
     if plot is not None:
-        print(f"wrote {plot_curves(rows, plot, f'{env_id}: sample efficiency', log_x=log_x)}")
+        title = f"{env_id}: sample efficiency" + (" (thin lines: seeds)" if per_seed else "")
+        print(f"wrote {plot_curves(rows, plot, title, log_x=log_x, per_seed=per_seed)}")
 
 
 def main() -> None:
@@ -163,11 +190,12 @@ def main() -> None:
     parser.add_argument("--env", required=True, help="gymnasium id whose rows to gather")
     parser.add_argument("--plot", type=Path, default=None, help="write the learning curves to this PNG")
     parser.add_argument("--log-x", action="store_true", help="logarithmic x axis in the plot")
+    parser.add_argument("--per-seed", action="store_true", help="a table per seed, and each seed's curve in the plot")
     args = parser.parse_args()
     rows = [row for path in args.files for row in load_rows(path) if row["env"] == args.env]
     if not rows:
         raise SystemExit(f"no rows of {args.env} in {', '.join(map(str, args.files))}")
-    print_report(rows, args.env, args.plot, args.log_x)
+    print_report(rows, args.env, args.plot, args.log_x, args.per_seed)
 
 
 if __name__ == "__main__":

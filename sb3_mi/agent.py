@@ -1,14 +1,11 @@
 """MIAgent: Model Imitation (Wu et al.) as a Stable-Baselines3 algorithm."""
 
 import copy
-import io
-import os
-import pathlib
 import sys
 import time
 import warnings
 from collections import deque
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -16,7 +13,6 @@ import torch as th
 from sb3_contrib.trpo.policies import MlpPolicy
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
-from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean
 
@@ -27,6 +23,7 @@ from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
 from sb3_mi.dynamics.learned_fns import LearnedEnvFns
 from sb3_mi.env_fns import get_env_fns
+from sb3_mi.persistence import MIPersistence
 from sb3_mi.policies import sync_policy_normalization, with_normalized_obs
 from sb3_mi.recovery import Rollback
 from sb3_mi.trpo import MITRPO
@@ -35,7 +32,7 @@ from sb3_mi.validation import check_env_fns, check_finite_stats, env_id_of, vali
 SelfMIAgent = TypeVar("SelfMIAgent", bound="MIAgent")
 
 
-class MIAgent(BaseAlgorithm):
+class MIAgent(MIPersistence, BaseAlgorithm):
     """
     Model Imitation for model-based RL (Wu, Fan, Ramadge, Su): a Gaussian transition model learned by matching the
     distribution of its multi-step rollouts to the real ones with a WGAN (hinge loss, gradient penalty; the model is the
@@ -384,7 +381,8 @@ class MIAgent(BaseAlgorithm):
         :return: Whether the update was kept
         :raises FloatingPointError: After ``max_rollbacks`` rollbacks in a row, naming the part at fault
         """
-        if self.model_rollback.check(all(np.isfinite(value) for value in stats.values())):
+        bad = sorted(key for key, value in stats.items() if not np.isfinite(value))
+        if self.model_rollback.check(not bad, f"generation {self.generation}: {', '.join(bad)}" if bad else ""):
             return True
         if self.model_rollback.exhausted:
             check_finite_stats(stats, self.generation, self.max_rollbacks)
@@ -457,66 +455,3 @@ class MIAgent(BaseAlgorithm):
         self.trpo.learn(total_timesteps=2**62, callback=loop, log_interval=None, reset_num_timesteps=False)  # type: ignore[arg-type]
         callback.on_training_end()
         return self
-
-    def save(
-        self,
-        path: str | pathlib.Path | io.BufferedIOBase,
-        exclude: Iterable[str] | None = None,
-        include: Iterable[str] | None = None,
-    ) -> None:
-        """
-        Save the agent like any SB3 algorithm, but to a temporary file first, renamed onto ``path`` once complete, so an
-        interruption or an error never leaves a half-written zip (nor spoils an older save at the same path).
-
-        :param path: Path of the zip (".zip" is added if missing) or a file-like object
-        :param exclude: Names of parameters to exclude in addition to the default ones
-        :param include: Names of parameters that might be excluded but should be included anyway
-        """
-        if isinstance(path, io.BufferedIOBase):
-            return super().save(path, exclude, include)
-        final = pathlib.Path(path)
-        final = final if final.suffix == ".zip" else final.with_name(final.name + ".zip")
-        final.parent.mkdir(parents=True, exist_ok=True)
-        partial = final.with_name(f".{final.name}.partial")
-        try:
-            super().save(partial, exclude, include)
-            os.replace(partial, final)
-        finally:
-            partial.unlink(missing_ok=True)
-
-    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        """
-        Save the real transitions (they are not in the zip of ``save``, as SB3 leaves replay buffers out).
-
-        :param path: Path to the pickle file
-        """
-        save_to_pkl(path, self.real_data, self.verbose)
-
-    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        """
-        Load real transitions saved by ``save_replay_buffer``; the dream starts its episodes from them.
-
-        :param path: Path to the pickle file
-        """
-        data = load_from_pkl(path, self.verbose)
-        if not isinstance(data, RealTransitions):
-            raise ValueError(f"{path} holds a {type(data).__name__}, not the RealTransitions of an MIAgent")
-        self.real_data = data
-        self.dynamics.start_states, self.dynamics.initial_states = data.all_obs, data.initial_obs
-        self.dynamics.halt_reward = self._halt_reward()
-        if self.learned_fns is not None:
-            self.learned_fns.has_terminations = data.any_terminated()
-
-    def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "trpo", "dream_env", "dynamics", "imitation", "real_data", "transition", "critic", "learned_fns",
-            "_queue_modules", "timings", "model_rollback",
-        ]  # fmt: skip
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts = ["policy", "policy.optimizer", "transition", "critic", "imitation.value_net"]
-        state_dicts += ["imitation.transition_optimizer", "imitation.critic_optimizer", "imitation.value_optimizer"]
-        if self.learned_fns is not None:
-            state_dicts += ["learned_fns", "learned_fns.optimizer"]
-        return state_dicts, []

@@ -22,6 +22,7 @@ class Rollback:
         self.objects, self.max_rollbacks = objects, max_rollbacks
         self.total = 0  # rollbacks since construction
         self.consecutive = 0
+        self.faults: list[str] = []  # what each rollback was for, oldest first (the last 100)
         self._state: list[dict[str, Any]] | None = None
 
     def save(self) -> None:
@@ -43,9 +44,10 @@ class Rollback:
         """Whether the last ``max_rollbacks`` updates were all rolled back: the fault is not one bad batch"""
         return self.consecutive >= self.max_rollbacks
 
-    def check(self, stats_finite: bool = True) -> bool:
+    def check(self, stats_finite: bool = True, fault: str = "") -> bool:
         """
         :param stats_finite: Whether the update's statistics were all finite
+        :param fault: What was non-finite, if anything (kept in ``faults`` when the update is rolled back)
         :return: True if the update is kept (its state is now the last finite one), False if it was rolled back
         """
         if stats_finite and self.finite():
@@ -57,4 +59,5 @@ class Rollback:
                 obj.load_state_dict(copy.deepcopy(state))  # a copy: optimizers keep the tensors they are given
         self.total += 1
         self.consecutive += 1
+        self.faults = [*self.faults[-99:], fault or "non-finite parameters"]
         return False

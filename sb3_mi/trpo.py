@@ -75,7 +75,7 @@ class MITRPO(TRPO):
         except ValueError:  # torch's distributions refuse the NaN parameters of a bad step (in the line search)
             if self.rollback.finite():
                 raise
-        if not self.rollback.check():
+        if not self.rollback.check(fault=f"TRPO update {self._n_updates}"):
             bad = [name for name, param in self.policy.named_parameters() if not th.isfinite(param).all()]
         self.logger.record("dream/policy_rollbacks", self.rollback.total)
         if self.rollback.exhausted:

@@ -75,3 +75,22 @@ def test_gradient_noise(tmp_path):
     row = json.loads(out.read_text())
     assert row["ppo_grad_norm"] > 0 and row["l2_grad_norm"] > 0 and len(row["ppo_l2_cosine_same_batch"]) == 3
     assert -1 <= row["ppo_cosine_between_batches"] <= 1 and row["l2_cosine_between_batches"] > 0.5  # l2: a steady pull
+
+
+def test_robustness(tmp_path):
+    out = tmp_path / "robustness.jsonl"
+    stdout = run("robustness.py", "--envs", "Pendulum-v1", "--tiny", "--timesteps", "400", "--out", str(out), cwd=tmp_path)
+    row = json.loads(out.read_text())
+    assert row["finished"] and row["real_steps"] == 400 and row["model_rollbacks"] == 0 and row["final_return"] < 0
+    assert "| Pendulum-v1 | 0 | yes | 0 / 0 |" in stdout
+
+
+def test_diagnose(tmp_path):
+    out, png = tmp_path / "diagnose.jsonl", tmp_path / "diagnose.png"
+    hyper = [*TINY, "n_l2_steps=5", "n_dream_envs=4"]
+    args = ["--env", "InvertedPendulum-v5", "--timesteps", "300", "--gap-starts", "2", "--out", str(out), "--plot", str(png)]
+    run("diagnose.py", *args, "--hyperparams", *hyper, cwd=tmp_path)
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r["generation"] for r in rows] == [0, 1, 2]
+    assert all(k in rows[-1] for k in ("model_err_fresh_1", "model_err_fitted_k", "gap_dream", "ppo_grad_share"))
+    assert png.stat().st_size > 1000

@@ -143,3 +143,31 @@ def test_non_finite_policy_stops_training(tiny):
         agent.policy.action_net.weight.fill_(float("nan"))
     with pytest.raises(FloatingPointError, match="policy produced non-finite actions at generation 0, step 0"):
         agent.learn(400)
+
+
+class ConstantAndRareDims(gym.ObservationWrapper):
+    """Pendulum with two more state dimensions: one always 3.0, one 0.0 except on one step in 150, where it jumps by 5."""
+
+    def __init__(self) -> None:
+        super().__init__(gym.make("Pendulum-v1"))
+        low, high = self.env.observation_space.low, self.env.observation_space.high
+        low, high = np.append(low, [-10, -10]).astype(np.float32), np.append(high, [10, 10]).astype(np.float32)
+        self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self.steps = 0
+
+    def observation(self, obs):
+        self.steps += 1
+        return np.append(obs, [3.0, 5.0 if self.steps % 150 == 0 else 0.0]).astype(np.float32)
+
+
+def test_constant_and_rarely_moving_dims_train_with_finite_statistics(tiny):
+    from stable_baselines3.common.logger import configure
+
+    agent = MIAgent("MlpPolicy", ConstantAndRareDims(), seed=0, **{**tiny, "n_l2_steps": 50})  # Pendulum's reward fn
+    agent.set_logger(configure(None, []))
+    agent.learn(1200)  # 6 generations
+    stats = agent.logger.name_to_value
+    assert agent.num_timesteps == 1200 and agent.model_rollback.total == 0 and agent.trpo.rollback.total == 0
+    assert all(np.isfinite(value) for key, value in stats.items() if key.startswith("mi/"))
+    for module in (agent.transition, agent.critic, agent.policy):
+        assert all(th.isfinite(p).all() for p in module.parameters())

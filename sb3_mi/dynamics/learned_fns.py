@@ -42,7 +42,7 @@ class LearnedEnvFns(nn.Module):
         self.optimizer = th.optim.Adam([*self.reward_net.parameters(), *self.termination_net.parameters()], lr=learning_rate)
 
     def _load_from_state_dict(self, state_dict: dict, prefix: str, *args, **kwargs) -> None:
-        # zips of sb3-mi 0.2 and older kept the flag as a bool buffer, and a copy of the transition
+        # zips of sb3-mi 0.1.0 kept the flag as a bool buffer, and a copy of the transition
         if (flag := state_dict.pop(prefix + "has_terminations", None)) is not None:
             self.has_terminations = bool(flag)
         for key in [key for key in state_dict if key.startswith(prefix + "transition.")]:

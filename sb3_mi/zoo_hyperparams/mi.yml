@@ -40,6 +40,12 @@ Ant-v5:
 # against the PPO term need not match the authors' code: measured here (seed 0) eta=1 let the PPO term undo the fit
 # (one-step model error 0.45 -> 1.0 state-stds, eval return 1000 -> 2 between 2k and 4k real steps); eta=10 reached
 # 1000 at 4k real steps and stayed there. See CHANGELOG.md.
+# clip_terminates with state_clip 0.1 (not in the paper): a dream step that leaves the real data's box widened by 10%
+# ends the episode as a termination (reward 0 here). Why: with a model that fits (n_l2_steps, l2_data), the policies
+# that still failed drifted with the cart (1-step error 0.01 state-stds, dream and real agree for 50+ steps) until it
+# hit the rail at x = +-1, where the model, which has almost no data of it, lets the cart run on past the rail with the
+# pole up: the dream promised 1000 where the real env gave 50 (seed 0: 114 / 134 at 5k / 10k real steps). See
+# docs/BENCHMARKS.md.
 InvertedPendulum-v5:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
@@ -49,6 +55,8 @@ InvertedPendulum-v5:
   n_policy: 50
   horizon: 15
   ent_coef: !!float 1e-5
+  clip_terminates: true
+  state_clip: 0.1
 
 Hopper-v5:
   n_timesteps: !!float 1e5
