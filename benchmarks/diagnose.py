@@ -202,15 +202,15 @@ def main() -> None:
         th.set_num_threads(1)
         overrides = parse_overrides(args.hyperparams, ["mi"])["mi"]
         for seed in args.seeds:
-            config = load_zoo_config("mi", args.env, overrides, seed)
-            agent = MIAgent(env=config.make_env(), seed=seed, **config.kwargs)
+            config = load_zoo_config("mi", args.env, overrides)
+            agent = MIAgent(env=config.make_env(seed), seed=seed, **config.kwargs)
             recorder = Recorder()
             formats: list[KVWriter] = [recorder]
             if args.tensorboard:
                 formats.append(TensorBoardOutputFormat(f"{args.tensorboard}/{args.env}_seed{seed}"))
             agent.set_logger(Logger(None, formats))
             label = args.label or " ".join(args.hyperparams) or "mi"
-            callback = Diagnosis(out, seed, config.make_env(eval_env=True), args.max_k, args.gap_starts, recorder, label)
+            callback = Diagnosis(out, seed, config.make_env(seed, eval_env=True), args.max_k, args.gap_starts, recorder, label)
             agent.learn(args.timesteps, callback=callback)
     if args.plot:
         plot([r for r in load_rows(out) if "generation" in r], args.plot)

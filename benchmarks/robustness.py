@@ -19,10 +19,11 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from report import append_row, load_rows
-from sample_efficiency import TINY, machine_info, package_versions
+from sample_efficiency import machine_info, package_versions
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_mi import MIAgent
+from sb3_mi.settings import TINY
 
 ENVS = [
     "Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Humanoid-v5", "HumanoidStandup-v5", "InvertedDoublePendulum-v5",

@@ -2,9 +2,9 @@
 Sample efficiency: MI vs TRPO vs PPO with their tuned zoo settings, the same seeds and the same real-step budgets.
 
 For each (algo, seed) the algorithm is built from the packaged yml of this project (``sb3_mi/zoo_hyperparams``:
-mi.yml, trpo.yml, ppo.yml; other algorithms: rl-zoo3's own yml), read and preprocessed by rl-zoo3's own
-``ExperimentManager`` (so ``n_envs``, ``normalize``, ``env_kwargs``, ``env_wrapper``, ``policy_kwargs`` strings,
-schedules... mean what they mean in the zoo). It learns up to each budget in turn, is evaluated deterministically on a
+mi.yml, trpo.yml, ppo.yml; other algorithms: rl-zoo3's own yml), read by the package's public loader
+(:func:`sb3_mi.settings.load_hyperparams`: ``n_envs``, ``normalize``, ``env_kwargs``, ``env_wrapper``, ``policy_kwargs``
+strings, schedules... mean what they mean in the zoo). It learns up to each budget in turn, is evaluated deterministically on a
 separate env, and one JSON line per (algo, seed, budget) is appended to ``--out``. A sweep resumes where it stopped:
 rows already in ``--out`` are skipped and a partly done run continues from its checkpoint (model zip, VecNormalize
 statistics and, for MI, the real transitions) saved after each budget::
@@ -20,84 +20,23 @@ is not bit-identical to an uninterrupted one (the RNG states are not checkpointe
 import argparse
 import ast
 import contextlib
-import io
 import json
 import os
 import platform
 import resource
 import time
-from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import rl_zoo3
 import torch as th
 from report import append_row, load_rows, print_report
-from rl_zoo3.exp_manager import ExperimentManager
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import VecEnv, VecNormalize, sync_envs_normalization
+from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_mi.zoo import HYPERPARAMS_DIR, hyperparams_path
-
-TINY: dict[str, dict[str, Any]] = {
-    "mi": dict(
-        n_real_steps=200, n_epochs=1, n_transition=2, n_policy=1, n_steps=32, batch_size=32, n_critic_updates=1,
-        n_l2_steps=5, n_dream_envs=4, dream_horizon=50, model_batch_size=16, horizon=5, policy_kwargs="dict(net_arch=[16])",
-        transition_kwargs="dict(net_arch=[32, 32])", critic_kwargs="dict(net_arch=[32])",
-    ),
-    "trpo": dict(n_steps=64, batch_size=64, n_critic_updates=1, cg_max_steps=5, policy_kwargs="dict(net_arch=[16])"),
-    "ppo": dict(n_steps=64, batch_size=64, n_epochs=1, policy_kwargs="dict(net_arch=[16])"),
-    "sac": dict(learning_starts=64, batch_size=32, policy_kwargs="dict(net_arch=[16])"),
-}  # fmt: skip
-"""Hyperparameter overrides of ``--tiny``: networks and updates small enough for a run of seconds (tests, smoke runs)."""
+from sb3_mi.settings import TINY, ZooSettings, evaluate, load_hyperparams
 
 VERSIONED = ("sb3-mi", "torch", "stable-baselines3", "sb3-contrib", "rl_zoo3", "gymnasium", "mujoco", "numpy")
-
-
-@dataclass
-class ZooConfig:
-    """
-    The tuned settings of one algorithm on one env, read and preprocessed by rl-zoo3's ``ExperimentManager``.
-
-    :param algo: Zoo algorithm name (``mi``, ``trpo``, ``ppo``, ``sac``...)
-    :param env_id: Gymnasium id
-    :param hyperparams: The yml entry with the overrides applied, as written in the yml (JSON-serialisable)
-    :param kwargs: Constructor keywords of the algorithm (``policy`` included), preprocessed as the zoo does
-    :param manager: The zoo's manager, which builds the envs (``n_envs``, ``normalize``, ``env_kwargs``, wrappers)
-    :param callbacks: Callbacks named in the yml
-    """
-
-    algo: str
-    env_id: str
-    hyperparams: dict[str, Any]
-    kwargs: dict[str, Any]
-    manager: ExperimentManager
-    callbacks: list = field(default_factory=list)
-
-    def make_env(self, eval_env: bool = False, env_fn: Any = None) -> VecEnv:
-        """
-        :param eval_env: An evaluation env: one env, VecNormalize (if any) frozen and without reward normalisation
-        :param env_fn: Build the envs with this function instead of ``gym.make(env_id)`` (e.g. ``agent.make_dream_env``)
-        :return: The vectorised env, wrapped as the zoo wraps it
-        """
-        n_envs = 1 if eval_env else self.manager.n_envs
-        if env_fn is None:
-            return self.manager.create_envs(n_envs, eval_env=eval_env, no_log=True)
-        venv = make_vec_env(env_fn, n_envs=n_envs, seed=self.manager.seed, wrapper_class=self.manager.env_wrapper)
-        return self.manager._maybe_normalize(venv, eval_env)
-
-    def build(self, seed: int, env: VecEnv | None = None) -> BaseAlgorithm:
-        """
-        :param seed: Seed of the algorithm
-        :param env: The training env (default: ``make_env()``)
-        :return: A new model, built as the zoo builds it
-        """
-        env = env if env is not None else self.make_env()
-        kwargs = self.manager._preprocess_action_noise(dict(self.kwargs), dict(self.hyperparams), env)
-        return rl_zoo3.ALGOS[self.algo](env=env, seed=seed, verbose=0, device="cpu", **kwargs)
 
 
 # Labels of the sweep that are a zoo algorithm with fixed settings: "mi-l2" is the l2-only ablation of MI (the same
@@ -105,39 +44,17 @@ class ZooConfig:
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {"mi-l2": ("mi", {"model_loss": "l2"})}
 
 
-def load_zoo_config(algo: str, env_id: str, overrides: dict[str, Any] | None = None, seed: int = 0) -> ZooConfig:
+def load_zoo_config(algo: str, env_id: str, overrides: dict[str, Any] | None = None) -> ZooSettings:
     """
     :param algo: Zoo algorithm name; read from this package's ``<algo>.yml`` if it ships one, else from rl-zoo3's
     :param env_id: Gymnasium id (the yml's ``default`` entry is used when the env is not listed)
     :param overrides: Hyperparameters replacing the yml's (same format as the yml: ``policy_kwargs`` may be a string)
-    :param seed: Seed of the envs the config builds
-    :return: The config
+    :return: The settings, read by the package's public loader (:func:`sb3_mi.settings.load_hyperparams`) with the
+        hyperparameters JSON-normalised (as the rows record them)
     """
-    conf = str(hyperparams_path(algo)) if (HYPERPARAMS_DIR / f"{algo}.yml").is_file() else None
-    overrides = dict(overrides or {})
-    manager = ExperimentManager(
-        argparse.Namespace(), algo, env_id, "logs", hyperparams=overrides, seed=seed, verbose=0, config=conf
-    )
-    with contextlib.redirect_stdout(io.StringIO()):  # the zoo prints which file and entry it read
-        hyperparams, saved = manager.read_hyperparameters()
-        kwargs, manager.env_wrapper, callbacks, manager.vec_env_wrapper = manager._preprocess_hyperparams(hyperparams)
-    raw = json.loads(json.dumps(saved, default=str))
-    return ZooConfig(algo, env_id, raw, kwargs, manager, callbacks)
-
-
-def evaluate(model: BaseAlgorithm, eval_env: VecEnv, n_eval_episodes: int, seed: int) -> tuple[float, float]:
-    """
-    :param model: The trained model
-    :param eval_env: An env of ``ZooConfig.make_env(eval_env=True)``; its VecNormalize statistics are synced first
-    :param n_eval_episodes: Episodes to run
-    :param seed: Seed of the evaluation episodes (the same episodes at every budget)
-    :return: Mean and std of the deterministic episode return
-    """
-    if model.get_env() is not None:
-        sync_envs_normalization(model.get_env(), eval_env)  # type: ignore[arg-type]
-    eval_env.seed(seed)
-    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=True)
-    return float(mean), float(std)
+    settings = load_hyperparams(env_id, algo, overrides)
+    settings.hyperparams = json.loads(json.dumps(settings.hyperparams, sort_keys=True, default=str))
+    return settings
 
 
 def machine_info() -> dict[str, Any]:
@@ -174,12 +91,12 @@ def _save(model: BaseAlgorithm, ckpt: Path, meta: dict[str, Any]) -> None:
     os.replace(tmp, ckpt.with_suffix(".json"))
 
 
-def _load(config: ZooConfig, ckpt: Path, meta: dict[str, Any]) -> BaseAlgorithm | None:
+def _load(config: ZooSettings, ckpt: Path, meta: dict[str, Any], seed: int) -> BaseAlgorithm | None:
     """:return: The checkpointed model with its env, or None if the checkpoint does not match its meta"""
-    env = config.make_env()
+    env = config.make_env(seed)
     if isinstance(env, VecNormalize):
         env = VecNormalize.load(str(ckpt.with_suffix(".vecnormalize.pkl")), env.venv)
-    model = rl_zoo3.ALGOS[config.algo].load(ckpt.with_suffix(".zip"), env=env, device="cpu")
+    model = config.algo_class.load(ckpt.with_suffix(".zip"), env=env, device="cpu")
     if ckpt.with_suffix(".real.pkl").is_file():
         model.load_replay_buffer(ckpt.with_suffix(".real.pkl"))
     return model if model.num_timesteps == meta["real_steps"] else None
@@ -209,7 +126,7 @@ def run_seed(
     :return: The number of rows appended
     """
     zoo_algo, variant = VARIANTS.get(algo, (algo, {}))
-    config = load_zoo_config(zoo_algo, env_id, {**variant, **(overrides or {})}, seed)
+    config = load_zoo_config(zoo_algo, env_id, {**variant, **(overrides or {})})
     name = f"{algo} seed {seed}"
     done = {int(r["budget"]): r for r in load_rows(out) if (r["env"], r["algo"], int(r["seed"])) == (env_id, algo, seed)}
     if any(r["hyperparameters"] != config.hyperparams for r in done.values()):
@@ -223,18 +140,18 @@ def run_seed(
     meta = json.loads(ckpt.with_suffix(".json").read_text()) if ckpt.with_suffix(".json").is_file() else None
     model = None
     if meta is not None and meta["budget"] < todo[0] and meta["hyperparameters"] == config.hyperparams:
-        model = _load(config, ckpt, meta)
+        model = _load(config, ckpt, meta, seed)
     if model is None:
-        model, start_budget, wall = config.build(seed), 0, 0.0
+        model, start_budget, wall = config.build(seed, verbose=0, device="cpu"), 0, 0.0
         print(f"{name}: starting; budgets to do: {todo}" + (f" (done: {sorted(done)})" if done else ""))
     else:
         start_budget, wall = meta["budget"], meta["wall_time_s"]
         print(f"{name}: resuming from its checkpoint at {model.num_timesteps} real steps; budgets to do: {todo}")
-    eval_env, appended = config.make_env(eval_env=True), 0
+    eval_env, appended = config.make_env(seed, eval_env=True), 0
     for budget in (b for b in budgets if start_budget < b <= todo[-1]):
         start = time.perf_counter()
         if budget > model.num_timesteps:
-            model.learn(budget - model.num_timesteps, callback=config.callbacks or None, reset_num_timesteps=False)
+            model.learn(budget - model.num_timesteps, callback=config.callbacks() or None, reset_num_timesteps=False)
         wall += time.perf_counter() - start
         if budget not in done:
             start = time.perf_counter()

@@ -11,9 +11,7 @@ registers them for an env id instead.) Without them MI learns reward and termina
 """
 
 import argparse
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -21,10 +19,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from sample_efficiency import TINY, evaluate, load_zoo_config
-
-from sb3_mi import MIAgent
+from sb3_mi.settings import TINY, evaluate, load_hyperparams
 
 ENV_ID = "PointMassReach-v0"
 DT, DAMPING, GOAL_RADIUS, ACTION_COST = 0.1, 0.9, 0.1, 0.1
@@ -100,9 +95,9 @@ def main() -> None:
     print(f"reward_fn / termination_fn vs the env, largest gap over 200 random steps: {check_fns():.2e}")
 
     # An unlisted env id gets mi.yml's `default:` entry
-    config = load_zoo_config("mi", ENV_ID, TINY["mi"] if args.tiny else None, seed=args.seed)
-    eval_env = config.make_env(eval_env=True)
-    agent = MIAgent(env=config.make_env(), reward_fn=reward_fn, termination_fn=termination_fn, seed=args.seed, **config.kwargs)
+    config = load_hyperparams(ENV_ID, "mi", TINY["mi"] if args.tiny else None)
+    eval_env = config.make_env(args.seed, eval_env=True)
+    agent = config.build(seed=args.seed, reward_fn=reward_fn, termination_fn=termination_fn)
     before = evaluate(agent, eval_env, args.n_eval_episodes, seed=args.seed + 10_000)
     start = time.perf_counter()
     agent.learn(total_timesteps=args.timesteps, progress_bar=True)

@@ -10,16 +10,12 @@ env steps only: the steps taken in the model are free.
 """
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import torch as th
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))  # the zoo-settings loader
-from sample_efficiency import TINY, evaluate, load_zoo_config
-
 from sb3_mi import MIAgent
+from sb3_mi.settings import TINY, evaluate, load_hyperparams
 
 
 def main() -> None:
@@ -33,15 +29,15 @@ def main() -> None:
     th.set_num_threads(1)
 
     # The tuned settings of sb3_mi/zoo_hyperparams/mi.yml for this env, read as rl-zoo3 reads them
-    config = load_zoo_config("mi", args.env, TINY["mi"] if args.tiny else None, seed=args.seed)
+    config = load_hyperparams(args.env, "mi", TINY["mi"] if args.tiny else None)
     print(f"{args.env} settings: {config.hyperparams}")
-    agent = MIAgent(env=config.make_env(), seed=args.seed, **config.kwargs)
+    agent = MIAgent(env=config.make_env(args.seed), seed=args.seed, **config.kwargs)
 
     start = time.perf_counter()
     agent.learn(total_timesteps=args.timesteps, progress_bar=True)
     wall = time.perf_counter() - start
 
-    mean, std = evaluate(agent, config.make_env(eval_env=True), args.n_eval_episodes, seed=args.seed + 10_000)
+    mean, std = evaluate(agent, config.make_env(args.seed, eval_env=True), args.n_eval_episodes, seed=args.seed + 10_000)
     print(f"{args.env}: deterministic return {mean:.1f} ± {std:.1f} over {args.n_eval_episodes} episodes "
           f"after {agent.num_timesteps} real env steps")  # fmt: skip
     print(f"wall time: {wall:.1f} s for {agent.num_timesteps} real steps ({agent.generation} generations)")

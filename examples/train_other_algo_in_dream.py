@@ -11,16 +11,12 @@ PPO/SAC use their tuned settings for the real env (this project's ppo.yml, rl-zo
 """
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import torch as th
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from sample_efficiency import TINY, evaluate, load_zoo_config
-
 from sb3_mi import MIAgent
+from sb3_mi.settings import TINY, evaluate, load_hyperparams
 
 
 def main() -> None:
@@ -36,14 +32,14 @@ def main() -> None:
     th.set_num_threads(1)
 
     # 1. Model Imitation on the real env: a model and a TRPO policy
-    mi_config = load_zoo_config("mi", args.env, TINY["mi"] if args.tiny else None, seed=args.seed)
-    agent = MIAgent(env=mi_config.make_env(), seed=args.seed, **mi_config.kwargs)
+    mi_config = load_hyperparams(args.env, "mi", TINY["mi"] if args.tiny else None)
+    agent = MIAgent(env=mi_config.make_env(args.seed), seed=args.seed, **mi_config.kwargs)
     agent.learn(total_timesteps=args.timesteps, progress_bar=True)
-    mi_return = evaluate(agent, mi_config.make_env(eval_env=True), args.n_eval_episodes, seed=args.seed + 10_000)
+    mi_return = evaluate(agent, mi_config.make_env(args.seed, eval_env=True), args.n_eval_episodes, seed=args.seed + 10_000)
 
     # 2. Another algorithm, trained only in the learned model (its tuned settings; n_envs dream envs share the model)
-    config = load_zoo_config(args.algo, args.env, TINY[args.algo] if args.tiny else None, seed=args.seed)
-    dream_env = config.make_env(env_fn=agent.make_dream_env)
+    config = load_hyperparams(args.env, args.algo, TINY[args.algo] if args.tiny else None)
+    dream_env = config.make_env(args.seed, env_fn=agent.make_dream_env)
     model = config.build(seed=args.seed, env=dream_env)
     start = time.perf_counter()
     model.learn(total_timesteps=args.dream_timesteps, progress_bar=True)
@@ -51,7 +47,7 @@ def main() -> None:
     dream_returns = [info["r"] for info in model.ep_info_buffer]
 
     # 3. Both policies in the real env
-    other_return = evaluate(model, config.make_env(eval_env=True), args.n_eval_episodes, seed=args.seed + 10_000)
+    other_return = evaluate(model, config.make_env(args.seed, eval_env=True), args.n_eval_episodes, seed=args.seed + 10_000)
     print(f"MI ({agent.num_timesteps} real steps), real-env return: {mi_return[0]:.1f} ± {mi_return[1]:.1f}")
     if dream_returns:
         print(f"{args.algo.upper()} in the dream: mean episode return {sum(dream_returns) / len(dream_returns):.1f} (dream)")

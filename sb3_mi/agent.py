@@ -221,6 +221,23 @@ class MIAgent(MIPersistence, BaseAlgorithm):
         if _init_setup_model:
             self._setup_model()
 
+    @classmethod
+    def from_zoo(cls, env_id: str, seed: int | None = None, **overrides: Any) -> "MIAgent":
+        """
+        MIAgent with the packaged settings of ``env_id`` (``mi.yml``: the paper's table; its ``default`` entry for an
+        env it does not list), on the env the entry describes. See :func:`sb3_mi.settings.load_hyperparams`.
+
+        :param env_id: Gymnasium id
+        :param seed: Seed of the agent and its env
+        :param overrides: Constructor keywords replacing the entry's (``verbose=1``, ``n_real_steps=500``, ...)
+        :return: The agent; ``learn`` it for the entry's budget with ``load_hyperparams(env_id).n_timesteps``
+        """
+        from sb3_mi.settings import load_hyperparams
+
+        agent = load_hyperparams(env_id, "mi").build(seed=seed, **overrides)
+        assert isinstance(agent, cls)
+        return agent
+
     def _setup_model(self) -> None:
         self.set_random_seed(self.seed)
         self.transition = GaussianTransition(self.observation_space, self.action_space, **self.transition_kwargs).to(

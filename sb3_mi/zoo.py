@@ -48,9 +48,9 @@ except ImportError as e:  # pragma: no cover
 from torch import nn
 
 from sb3_mi import MIAgent
+from sb3_mi.settings import HYPERPARAMS_DIR, ZooSettings, load_hyperparams
 
-HYPERPARAMS_DIR = Path(__file__).resolve().parent / "zoo_hyperparams"
-"""Folder of the packaged rl-zoo3 configs (mi.yml, trpo.yml, ppo.yml)."""
+__all__ = ["HYPERPARAMS_DIR", "ZooSettings", "load_hyperparams", "main", "register"]
 
 CONF_PACKAGE = "sb3_mi.zoo_hyperparams"
 CONF_ALIASES = (CONF_PACKAGE, "sb3_mi")

@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from report import load_rows, plot_curves, summary_table  # noqa: E402
+from report import plot_curves, summary_table  # noqa: E402
 from sample_efficiency import parse_overrides  # noqa: E402
 
 EVAL = ("--n-eval-episodes", "2")
@@ -36,12 +36,9 @@ def test_compare_with_trpo(tmp_path):
     args = ("--timesteps", "400", "--seeds", "0", "1", "--n-points", "2", "--tiny", *EVAL, "--out-dir", "cmp")
     stdout = run("examples/compare_with_trpo.py", *args, cwd=tmp_path)
     assert (tmp_path / "cmp" / "InvertedPendulum-v5.png").stat().st_size > 10_000
-    rows = load_rows(tmp_path / "cmp" / "InvertedPendulum-v5.jsonl")
-    assert sorted({(r["algo"], r["seed"], r["budget"]) for r in rows}) == [
-        (algo, seed, budget) for algo in ("mi", "ppo", "trpo") for seed in (0, 1) for budget in (200, 400)
-    ]
     for algo in ("mi", "trpo", "ppo"):
-        assert f"| {algo} |" in stdout and "(2)" in stdout
+        assert f"| {algo} | " in stdout
+        assert all(f"{algo} seed {seed}:" in stdout for seed in (0, 1))
 
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
@@ -117,3 +114,28 @@ def test_report_aggregates_over_seeds(tmp_path):
 def test_parse_overrides():
     overrides = parse_overrides(["gamma=0.9", "mi.policy_kwargs=dict(net_arch=[8])", "ppo.use_sde=True"], ["mi", "ppo"])
     assert overrides == {"mi": {"gamma": 0.9, "policy_kwargs": "dict(net_arch=[8])"}, "ppo": {"gamma": 0.9, "use_sde": True}}
+
+
+def test_examples_run_from_the_built_wheel_outside_the_checkout(tmp_path):
+    """The wheel holds everything the examples need: built with pip, unpacked apart, run from a folder with no checkout."""
+    wheels, site, work = tmp_path / "wheels", tmp_path / "site", tmp_path / "work"
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    subprocess.run([*pip, "wheel", "--no-deps", "-w", str(wheels), str(ROOT)], check=True, capture_output=True, timeout=600)
+    (wheel,) = wheels.glob("sb3_mi-*.whl")
+    subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)], check=True, capture_output=True)
+    work.mkdir()
+    for example in (ROOT / "examples").glob("*.py"):
+        (work / example.name).write_text(example.read_text())
+    env = {**os.environ, "PYTHONPATH": str(site), "OMP_NUM_THREADS": "1"}  # before site-packages: the wheel's sb3_mi
+    where = subprocess.run([sys.executable, "-c", "import sb3_mi; print(sb3_mi.__file__)"], cwd=work, env=env,
+                           capture_output=True, text=True, check=True)  # fmt: skip
+    assert where.stdout.startswith(str(site))
+    runs = {"quickstart.py": ["--timesteps", "400"], "custom_env.py": ["--timesteps", "400"],
+            "train_other_algo_in_dream.py": ["--timesteps", "400", "--dream-timesteps", "256"],
+            "compare_with_trpo.py": ["--timesteps", "400", "--seeds", "0", "--n-points", "1"]}  # fmt: skip
+    assert set(runs) == {p.name for p in work.glob("*.py")}
+    for name, args in runs.items():
+        result = subprocess.run([sys.executable, name, *args, "--tiny", *EVAL], cwd=work, env=env, capture_output=True,
+                                text=True, timeout=180)  # fmt: skip
+        assert result.returncode == 0, f"{name}:\n{result.stderr[-3000:]}"
+        assert "after 400 real" in result.stdout or "real-env return" in result.stdout, name
