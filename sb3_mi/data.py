@@ -139,6 +139,7 @@ class RealTransitions:
         if getattr(self, "_initial_obs", None) is None:
             starts = [c.obs[c.episode_starts] for c in self.generations if getattr(c, "episode_starts", None) is not None]
             self._initial_obs = th.cat(starts) if starts else th.empty(0)
+        assert self._initial_obs is not None
         return self._initial_obs
 
     def any_terminated(self) -> bool:

@@ -105,7 +105,7 @@ class DreamDynamics:
         return self._bounds
 
     @th.no_grad()
-    def step(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    def step(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """
         One batched dream step.
 

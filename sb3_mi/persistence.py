@@ -22,6 +22,9 @@ class MIPersistence(BaseAlgorithm):
     dynamics: Any
     learned_fns: Any
 
+    def _halt_reward(self) -> Any:
+        raise NotImplementedError  # MIAgent's
+
     def save(
         self,
         path: str | pathlib.Path | io.BufferedIOBase,

@@ -26,6 +26,8 @@ class NormalizedFlattenExtractor(BaseFeaturesExtractor):
         dim = get_flattened_obs_dim(observation_space)
         super().__init__(observation_space, features_dim=dim)
         self.clip = clip
+        self.mean: th.Tensor
+        self.std: th.Tensor
         self.register_buffer("mean", th.zeros(dim))
         self.register_buffer("std", th.ones(dim))
 

@@ -70,7 +70,7 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
             record[key].append(np.array(value, copy=True))
         callback.update_locals(locals())
         agent._update_info_buffer(infos, dones)
-        agent._last_obs, agent._last_episode_starts = new_obs, dones
+        agent._last_obs, agent._last_episode_starts = new_obs, dones  # type: ignore[assignment]
         if not callback.on_step():
             continue_training = False
             break

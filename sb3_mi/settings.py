@@ -172,7 +172,7 @@ def evaluate(model: BaseAlgorithm, eval_env: VecEnv, n_eval_episodes: int, seed:
         sync_envs_normalization(model.get_env(), eval_env)  # type: ignore[arg-type]
     eval_env.seed(seed)
     mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=True)
-    return float(mean), float(std)
+    return float(mean), float(std)  # type: ignore[arg-type]
 
 
 def _action_noise(noise_type: str, noise_std: float, env: Any) -> Any:
@@ -248,7 +248,7 @@ def load_hyperparams(
             kwargs[key] = _python_value(kwargs[key])
     for key, value in list(kwargs.items()):
         if isinstance(value, str) and value.startswith("lin_"):
-            kwargs[key] = linear_schedule(float(value[len("lin_") :]))
+            kwargs[key] = linear_schedule(float(str(value)[len("lin_") :]))
     if hyperparams.get("frame_stack"):
         raise ValueError("frame_stack is for image envs, which sb3-mi's loader does not build")
     normalize = _python_value(hyperparams.get("normalize", False))

@@ -4,6 +4,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from sb3_contrib import TRPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import MaybeCallback
@@ -32,6 +33,9 @@ class MITRPO(TRPO):
         ``dream/policy_rollbacks``); only this many in a row stop training
     :param kwargs: The keyword arguments of ``sb3_contrib.TRPO``
     """
+
+    action_space: spaces.Box
+    observation_space: spaces.Box
 
     def __init__(
         self,
@@ -65,7 +69,9 @@ class MITRPO(TRPO):
         # sb3-contrib's train() built the current distribution through self.policy.get_distribution, which keeps it
         # in self.policy.action_dist: its entropy carries the graph of this batch.
         if self.ent_coef != 0.0:
-            policy_objective = policy_objective + self.ent_coef * self.policy.action_dist.entropy().mean()
+            entropy = self.policy.action_dist.entropy()
+            assert entropy is not None, "the policy's distribution has an entropy (a diagonal Gaussian)"
+            policy_objective = policy_objective + self.ent_coef * entropy.mean()
         return super()._compute_actor_grad(kl_div, policy_objective)
 
     def train(self) -> None:

@@ -233,7 +233,7 @@ def _enjoy() -> None:
         stub.download_from_hub = download_from_hub  # type: ignore[attr-defined]
         sys.modules["rl_zoo3.load_from_hub"] = stub
     enjoy = importlib.import_module("rl_zoo3.enjoy")
-    enjoy.ALGOS = rl_zoo3.ALGOS
+    enjoy.ALGOS = rl_zoo3.ALGOS  # type: ignore[attr-defined]
     enjoy.enjoy()
 
 

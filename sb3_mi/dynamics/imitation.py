@@ -55,8 +55,9 @@ def sample_actions(policy: BasePolicy, obs: th.Tensor) -> th.Tensor:
     if isinstance(policy, ActorCriticPolicy) and isinstance(policy.action_dist, DiagGaussianDistribution):
         features = BasePolicy.extract_features(policy, obs, policy.pi_features_extractor)
         mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
-        return mean + policy.log_std.exp() * th.randn_like(mean)
-    return policy.get_distribution(obs).sample()
+        std = policy.log_std.exp()  # type: ignore[operator]
+        return mean + std * th.randn_like(mean)
+    return policy.get_distribution(obs).sample()  # type: ignore[operator]  # any policy with a distribution
 
 
 @th.no_grad()
@@ -93,13 +94,11 @@ def synthetic_rollouts(
             actions = th.clamp(actions, action_low, action_high).to(start_obs.dtype)
             next_obs, delta = transition.sample(obs, actions)
             valid = alive & (step < lengths)
-            (
-                obs_seq.append(obs),
-                act_seq.append(actions),
-                next_seq.append(next_obs),
-                delta_seq.append(delta),
-                valid_seq.append(valid),
-            )
+            obs_seq.append(obs)
+            act_seq.append(actions)
+            next_seq.append(next_obs)
+            delta_seq.append(delta)
+            valid_seq.append(valid)
             alive = alive & ~termination_fn(obs, actions, next_obs).bool()
             obs = next_obs
     stack = lambda seq: th.stack(seq, dim=1)  # noqa: E731
@@ -382,6 +381,7 @@ class ModelImitation(nn.Module):
         self.value_optimizer.zero_grad()
         value_loss.backward()
         self.value_optimizer.step()
+        assert old_log_prob is not None, "model_ppo_epochs >= 1"
         with th.no_grad():
             ratio = probability_ratio(log_prob, old_log_prob)
         stats.update(

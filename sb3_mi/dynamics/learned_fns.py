@@ -22,6 +22,8 @@ class LearnedEnvFns(nn.Module):
     :param batch_size: Real transitions per update
     """
 
+    transition: GaussianTransition
+
     def __init__(
         self,
         transition: GaussianTransition,

@@ -16,6 +16,10 @@ class RunningNormalizer(nn.Module):
     :param epsilon: Floor of the standard deviation (a constant state dimension must not divide by zero)
     """
 
+    mean: th.Tensor
+    var: th.Tensor
+    count: th.Tensor
+
     def __init__(self, dim: int, epsilon: float = 1e-6) -> None:
         super().__init__()
         self.epsilon = epsilon

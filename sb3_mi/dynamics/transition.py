@@ -63,6 +63,9 @@ class GaussianTransition(nn.Module):
         (d log T / d mu = noise / sigma): a tiny initial sigma lets the untrained critic's noise swamp the L2 term
     """
 
+    action_center: th.Tensor
+    action_half_range: th.Tensor
+
     def __init__(
         self,
         observation_space: spaces.Box,
@@ -83,13 +86,13 @@ class GaussianTransition(nn.Module):
         self.log_std_bounds = log_std_bounds
         self.net = mlp(self.obs_dim + self.act_dim, 2 * self.obs_dim, net_arch, activation_fn, spectral_norm)
         self._inference: dict[str, Any] = {}  # see _inference_state (a plain dict: not a sub-module, not in the state dict)
-        low, high = log_std_bounds
-        if not low < log_std_init < high:
+        low_std, high_std = log_std_bounds
+        if not low_std < log_std_init < high_std:
             raise ValueError(f"log_std_init={log_std_init} must lie inside log_std_bounds={log_std_bounds}")
         output = self.net[-1]
         assert isinstance(output, nn.Linear)
         with th.no_grad():  # start the squashed log-std at log_std_init
-            output.bias[self.obs_dim :] = float(np.arctanh(2 * (log_std_init - low) / (high - low) - 1))
+            output.bias[self.obs_dim :] = float(np.arctanh(2 * (log_std_init - low_std) / (high_std - low_std) - 1))
 
     def inputs(self, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
         """:return: The network input: normalised state and action scaled to [-1, 1], as float32"""
@@ -186,7 +189,8 @@ class GaussianTransition(nn.Module):
         :return: log T_phi of the given normalised deltas, summed over state dimensions, shape (batch,).
             The log-density of s' itself differs by the constant -sum(log sigma_n), which cancels in the PPO ratio.
         """
-        return gaussian_log_prob(*self(obs, action), normalized_delta)
+        mean, log_std = self(obs, action)
+        return gaussian_log_prob(mean, log_std, normalized_delta)
 
     def l2_loss(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
         """
