@@ -132,7 +132,7 @@ def gae(rewards: th.Tensor, values: th.Tensor, valid: th.Tensor, gamma: float, g
 
 
 LOG_RATIO_BOUND = 20.0
-"""|log r_t| is bounded by this before the exp: e^20 ~ 5e8 is far beyond any ratio the clipped objective can use, and
+"""``|log r_t|`` is bounded by this before the exp: e^20 ~ 5e8 is far beyond any ratio the clipped objective can use, and
 float32 overflows at e^88 (a model whose std sits near its floor gives log-ratios of hundreds on one noisy batch)."""
 
 
