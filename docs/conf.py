@@ -4,11 +4,11 @@ import os
 import sys
 
 sys.path.insert(0, os.path.abspath(".."))
-from sb3_mi.version import __version__  # noqa: E402
+from sb3_mi.version import __version__
 
 project = "sb3-mi"
 author = "sb3-mi developers"
-copyright = "2026, sb3-mi developers"  # noqa: A001
+copyright = "2026, sb3-mi developers"
 version = release = __version__
 
 extensions = ["sphinx.ext.autodoc", "sphinx.ext.napoleon", "sphinx.ext.viewcode", "sphinx.ext.mathjax", "myst_parser"]
