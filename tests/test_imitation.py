@@ -152,3 +152,20 @@ def test_l2_data_all_keeps_the_fit_of_an_old_generation(pendulum_data):
             imitation.update(two, [None])  # a queue of one: the last generation (always +2 torque)
         errors[l2_data] = transition.l2_loss(old.obs, old.actions, old.next_obs).item()
     assert errors["all"] < 0.5 * errors["queue"], errors
+
+
+def test_n_l2_steps_fits_the_model_after_each_collection(tiny):
+    from stable_baselines3.common.logger import configure
+
+    from sb3_mi import MIAgent
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **{**tiny, "n_l2_steps": 300, "n_transition": 1})
+    agent.set_logger(configure(None, []))
+    agent.learn(200)  # one generation: the fit runs after its collection, before the model-imitation update
+    chunk = agent.real_data.generations[0]
+    fitted = agent.transition.l2_loss(chunk.obs, chunk.actions, chunk.next_obs).item()
+    unfitted = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **{**tiny, "n_l2_steps": 0, "n_transition": 1}).learn(200)
+    assert fitted < 0.5 * unfitted.transition.l2_loss(chunk.obs, chunk.actions, chunk.next_obs).item()
+    agent.fit_transition()
+    stats = agent.logger.name_to_value
+    assert stats["mi/l2_fit_last"] < stats["mi/l2_fit_first"] and agent.model_rollback.total == 0
