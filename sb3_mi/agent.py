@@ -3,7 +3,6 @@
 import copy
 import sys
 import time
-import warnings
 from collections import deque
 from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
@@ -22,8 +21,7 @@ from sb3_mi.data import RealTransitions
 from sb3_mi.dream import DreamDynamics, DreamEnv, DreamVecEnv, pessimistic_halt_reward
 from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
-from sb3_mi.dynamics.learned_fns import LearnedEnvFns
-from sb3_mi.env_fns import get_env_fns
+from sb3_mi.dynamics.learned_fns import resolve_env_fns
 from sb3_mi.persistence import MIPersistence
 from sb3_mi.policies import sync_policy_normalization, with_normalized_obs
 from sb3_mi.recovery import Rollback
@@ -248,7 +246,10 @@ class MIAgent(MIPersistence, BaseAlgorithm):
         )
         self.transition.eval()
         self.critic = Critic(self.transition, **self.critic_kwargs).to(self.device)
-        reward_fn, termination_fn = self._resolve_env_fns()
+        reward_fn, termination_fn, self.learned_fns = resolve_env_fns(
+            self.env_id, self.reward_fn, self.termination_fn, self.transition
+        )
+        check_env_fns(reward_fn, termination_fn, self.observation_space, self.action_space)
         self.imitation = ModelImitation(
             self.transition,
             self.critic,
@@ -318,25 +319,6 @@ class MIAgent(MIPersistence, BaseAlgorithm):
         """With ``normalize_policy_obs``: the policy reads states standardised by the statistics of all real data so far."""
         if self.normalize_policy_obs:
             sync_policy_normalization(self.policy, self.transition.obs_normalizer)
-
-    def _resolve_env_fns(self) -> tuple[Any, Any]:
-        """The dream's reward and termination: the user's, else the registered ones of the env, else learned heads."""
-        known = get_env_fns(self.env_id) if self.env_id is not None else None
-        reward_fn = self.reward_fn or (known.reward_fn if known else None)
-        termination_fn = self.termination_fn or (known.termination_fn if known else None)
-        self.learned_fns = None
-        if reward_fn is None or termination_fn is None:
-            self.learned_fns = LearnedEnvFns(self.transition).to(self.device)
-            missing = [name for name, fn in (("reward_fn", reward_fn), ("termination_fn", termination_fn)) if fn is None]
-            warnings.warn(
-                f"No {' or '.join(missing)} is known for env {self.env_id!r}: the dream uses a learned "
-                f"{' and a learned '.join(n.replace('_fn', '') for n in missing)} model trained on the real transitions. "
-                "Pass reward_fn= / termination_fn= (batched torch functions of (obs, action, next_obs)) for exact ones."
-            )
-            reward_fn = reward_fn or self.learned_fns.reward_fn
-            termination_fn = termination_fn or self.learned_fns.termination_fn
-        check_env_fns(reward_fn, termination_fn, self.observation_space, self.action_space)
-        return reward_fn, termination_fn
 
     def push_policy(self) -> None:
         """Algorithm 1, line 5: push a frozen copy of pi_theta into the queue Q_pi (the oldest drops out past q)."""

@@ -8,7 +8,8 @@ from torch import nn
 
 from sb3_mi.data import RealTransitions
 from sb3_mi.dynamics import Critic, GaussianTransition
-from sb3_mi.dynamics.imitation import ModelImitation, synthetic_rollouts
+from sb3_mi.dynamics.imitation import ModelImitation
+from sb3_mi.dynamics.rollouts import synthetic_rollouts
 from sb3_mi.env_fns import never_terminates
 
 

@@ -1,6 +1,8 @@
 """A learned reward head and termination classifier, for envs with no known reward or termination function."""
 
+import warnings
 from collections.abc import Sequence
+from typing import Any
 
 import torch as th
 from torch import nn
@@ -9,6 +11,7 @@ from torch.nn import functional as F
 from sb3_mi.data import RealTransitions
 from sb3_mi.dynamics.critic import Critic
 from sb3_mi.dynamics.transition import GaussianTransition, mlp
+from sb3_mi.env_fns import get_env_fns
 
 
 class LearnedEnvFns(nn.Module):
@@ -81,3 +84,31 @@ class LearnedEnvFns(nn.Module):
         (reward_loss + termination_loss).backward()
         self.optimizer.step()
         return {"learned_reward_loss": reward_loss.item(), "learned_termination_loss": termination_loss.item()}
+
+
+def resolve_env_fns(
+    env_id: str | None, reward_fn: Any, termination_fn: Any, transition: GaussianTransition
+) -> tuple[Any, Any, LearnedEnvFns | None]:
+    """
+    The dream's reward and termination: the user's, else the registered ones of the env, else learned heads (with a
+    warning that says so and what to pass instead).
+
+    :param env_id: The real env's id (None: unknown)
+    :param reward_fn: The user's batched reward function, or None
+    :param termination_fn: The user's batched termination function, or None
+    :param transition: The transition model (its normaliser gives the learned heads' features)
+    :return: The reward and termination functions, and the learned heads if any were needed
+    """
+    known = get_env_fns(env_id) if env_id is not None else None
+    reward_fn = reward_fn or (known.reward_fn if known else None)
+    termination_fn = termination_fn or (known.termination_fn if known else None)
+    if reward_fn is not None and termination_fn is not None:
+        return reward_fn, termination_fn, None
+    learned = LearnedEnvFns(transition).to(transition.action_center.device)
+    missing = [name for name, fn in (("reward_fn", reward_fn), ("termination_fn", termination_fn)) if fn is None]
+    warnings.warn(
+        f"No {' or '.join(missing)} is known for env {env_id!r}: the dream uses a learned "
+        f"{' and a learned '.join(n.replace('_fn', '') for n in missing)} model trained on the real transitions. "
+        "Pass reward_fn= / termination_fn= (batched torch functions of (obs, action, next_obs)) for exact ones."
+    )
+    return reward_fn or learned.reward_fn, termination_fn or learned.termination_fn, learned

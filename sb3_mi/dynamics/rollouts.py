@@ -1,0 +1,101 @@
+"""
+Rollouts for the model-imitation update: real segments of the data and synthetic rollouts of a queued policy in the
+learned model from the same start states (Sec. "Sampling Technique for Transition Learning").
+"""
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch as th
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from torch.nn.utils import parametrize
+
+from sb3_mi.data import Generation
+from sb3_mi.dynamics.transition import GaussianTransition
+
+TerminationFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
+
+
+@dataclass
+class Segments:
+    """
+    Batches of short trajectories, shape (batch, horizon, ...), with ``valid`` marking the steps that exist
+    (a step exists if it is within the real segment's length and no earlier step terminated).
+    """
+
+    obs: th.Tensor
+    actions: th.Tensor
+    next_obs: th.Tensor
+    valid: th.Tensor
+    deltas: th.Tensor | None = None  # sampled normalised deltas (synthetic rollouts only)
+
+    def rows(self, *fields: str) -> tuple[th.Tensor, ...]:
+        """:return: The named fields at the valid steps only, each flattened to shape (n_valid, ...)"""
+        return tuple(getattr(self, name)[self.valid] for name in fields)
+
+
+def real_segments(chunk: Generation, starts: th.Tensor, lengths: th.Tensor, horizon: int) -> Segments:
+    """:return: The real segments of ``chunk`` that begin at ``starts``, each ``lengths`` long (padded to ``horizon``)"""
+    steps = th.arange(horizon, device=starts.device)
+    index = (starts[:, None] + steps[None, :]).clamp(max=len(chunk) - 1)
+    return Segments(chunk.obs[index], chunk.actions[index], chunk.next_obs[index], steps[None, :] < lengths[:, None])
+
+
+def sample_actions(policy: BasePolicy, obs: th.Tensor) -> th.Tensor:
+    """
+    :return: a ~ pi(. | s) for a batch of float32 states. For SB3's diagonal-Gaussian actor-critic policies the
+        Gaussian is sampled directly (mean + std * noise, the same law as ``get_distribution(obs).sample()``), which skips
+        building and validating a ``torch.distributions.Normal`` at every rollout step
+    """
+    if isinstance(policy, ActorCriticPolicy) and isinstance(policy.action_dist, DiagGaussianDistribution):
+        features = BasePolicy.extract_features(policy, obs, policy.pi_features_extractor)
+        mean = policy.action_net(policy.mlp_extractor.forward_actor(features))
+        std = policy.log_std.exp()  # type: ignore[operator]
+        return mean + std * th.randn_like(mean)
+    return policy.get_distribution(obs).sample()  # type: ignore[operator]  # any policy with a distribution
+
+
+@th.no_grad()
+def synthetic_rollouts(
+    transition: GaussianTransition,
+    policy: BasePolicy,
+    start_obs: th.Tensor,
+    lengths: th.Tensor,
+    horizon: int,
+    termination_fn: TerminationFn,
+    action_low: th.Tensor,
+    action_high: th.Tensor,
+) -> Segments:
+    """
+    Roll the learned model out from real start states under a fixed policy, sampling s' ~ T_phi (Sec. "Sampling
+    Technique for Transition Learning": N short trajectories from real initial states).
+
+    :param transition: The Gaussian transition model
+    :param policy: A queued policy pi_j (its std already clipped), acting stochastically
+    :param start_obs: Real start states (batch, obs_dim)
+    :param lengths: Lengths of the real segments beginning at the start states: step k exists if k < length
+    :param horizon: Rollout length
+    :param termination_fn: Batched termination function; steps after a terminal one are marked invalid
+    :param action_low: Lower action bounds (actions are clipped as the env clips them)
+    :param action_high: Upper action bounds
+    :return: The synthetic segments, with the sampled normalised deltas
+    """
+    obs_seq, act_seq, next_seq, delta_seq, valid_seq = [], [], [], [], []
+    obs = start_obs
+    alive = th.ones(start_obs.shape[0], dtype=th.bool, device=start_obs.device)
+    with parametrize.cached():  # the model does not change during a rollout: one spectral normalisation, not one a step
+        for step in range(horizon):
+            actions = sample_actions(policy, obs.float())
+            actions = th.clamp(actions, action_low, action_high).to(start_obs.dtype)
+            next_obs, delta = transition.sample(obs, actions)
+            valid = alive & (step < lengths)
+            obs_seq.append(obs)
+            act_seq.append(actions)
+            next_seq.append(next_obs)
+            delta_seq.append(delta)
+            valid_seq.append(valid)
+            alive = alive & ~termination_fn(obs, actions, next_obs).bool()
+            obs = next_obs
+    stack = lambda seq: th.stack(seq, dim=1)  # noqa: E731
+    return Segments(stack(obs_seq), stack(act_seq), stack(next_seq), stack(valid_seq), deltas=stack(delta_seq))
