@@ -15,7 +15,7 @@ class Rollback:
     mean the fault is not one bad batch: :attr:`exhausted` then says so, and the caller stops.
 
     :param objects: The modules and optimizers whose ``state_dict`` is kept
-    :param max_rollbacks: Consecutive rollbacks after which ``check`` returns False
+    :param max_rollbacks: Consecutive rollbacks after which :attr:`exhausted` is True
     """
 
     def __init__(self, *objects: nn.Module | th.optim.Optimizer, max_rollbacks: int = 10) -> None:
@@ -28,7 +28,10 @@ class Rollback:
     def save(self) -> None:
         """Take the current state as the last finite one (a non-finite state is not taken: the older one stays)."""
         if self.finite():
-            self._state = [copy.deepcopy(obj.state_dict()) for obj in self.objects]
+            self._keep()
+
+    def _keep(self) -> None:
+        self._state = [copy.deepcopy(obj.state_dict()) for obj in self.objects]
 
     def finite(self) -> bool:
         """:return: Whether every parameter and floating-point buffer of the modules is finite"""
@@ -52,7 +55,7 @@ class Rollback:
         """
         if stats_finite and self.finite():
             self.consecutive = 0
-            self.save()
+            self._keep()  # finite: checked just above, not a second time
             return True
         if self._state is not None:  # None: no finite state seen yet, nothing to go back to
             for obj, state in zip(self.objects, self._state, strict=True):
