@@ -6,6 +6,11 @@ Where the time of an MI run goes, and how fast the dream env steps.
 Prints (and appends to benchmarks/results/speed.jsonl) the real steps per second of a whole MI run with its split into
 real collection, model imitation and TRPO in the dream; the dream-env steps per second of DreamVecEnv at 1, 16 and 256
 envs against the real env's raw steps per second; and the peak resident memory of the process.
+
+    python benchmarks/speed.py --env HalfCheetah-v5 --ensemble 1 5 7
+
+times the ensemble instead: for each K, dream-env steps per second at 16 and 256 envs (every member in one batched
+forward) and the wall time of one model-imitation update of all K members, against K times that of one model.
 """
 
 import argparse
@@ -49,6 +54,37 @@ def dream_steps_per_second(agent: MIAgent, n_envs: int, seconds: float = 2.0) ->
     return steps / (time.perf_counter() - start)
 
 
+def update_ms(agent: MIAgent, n_updates: int = 10) -> float:
+    """:return: Milliseconds of one model-imitation update (critic and every member) on the agent's data and queue"""
+    policies = agent.queued_policies()
+    agent.imitation.train()
+    agent.imitation.update(agent.real_data, policies)  # warm-up
+    start = time.perf_counter()
+    for _ in range(n_updates):
+        agent.imitation.update(agent.real_data, policies)
+    agent.imitation.eval()
+    return 1000 * (time.perf_counter() - start) / n_updates
+
+
+def ensemble_speed(env_id: str, n_models: list[int], kwargs: dict) -> dict:
+    """:return: Per K: dream steps per second at 16 and 256 envs and the ms of one model update (after 2 generations)"""
+    rows = {}
+    for k in n_models:
+        settings = {"n_transition": 5, "n_policy": 1, "n_l2_steps": 5, **kwargs, "n_models": k}
+        agent = MIAgent("MlpPolicy", env_id, seed=0, **settings)
+        agent.learn(2 * agent.n_real_steps)
+        agent.transition.eval()
+        rows[k] = {
+            "dream_steps_per_s": {n: round(dream_steps_per_second(agent, n)) for n in (16, 256)},
+            "model_update_ms": round(update_ms(agent), 1),
+        }
+    one = rows.get(1)
+    for k, row in rows.items():
+        if one is not None:
+            row["update_vs_k_single"] = round(row["model_update_ms"] / (k * one["model_update_ms"]), 2)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="HalfCheetah-v5", help="gymnasium env id")
@@ -56,9 +92,17 @@ def main() -> None:
     parser.add_argument("--hyperparams", nargs="*", default=[], help="MIAgent keywords, key=value (python literals)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out", default="benchmarks/results/speed.jsonl", help="JSON lines file to append to")
+    parser.add_argument("--ensemble", nargs="+", type=int, default=None, metavar="K", help="time ensembles of K members")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     kwargs = {key: eval(value) for key, value in (item.split("=", 1) for item in args.hyperparams)}
+    if args.ensemble:
+        machine = f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch thread(s)"
+        row = {"env": args.env, "ensemble": ensemble_speed(args.env, args.ensemble, kwargs), "hyperparams": kwargs}
+        row["machine"] = machine
+        print(json.dumps(row, indent=2))
+        append_row(args.out, row)
+        return
     agent = MIAgent("MlpPolicy", args.env, seed=0, **kwargs)
     start = time.perf_counter()
     agent.learn(args.timesteps)

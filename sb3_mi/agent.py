@@ -1,6 +1,5 @@
 """MIAgent: Model Imitation (Wu et al.) as a Stable-Baselines3 algorithm."""
 
-import copy
 import sys
 import time
 from collections import deque
@@ -20,18 +19,20 @@ from sb3_mi.callback import ModelImitationCallback
 from sb3_mi.data import RealTransitions
 from sb3_mi.dream import DreamDynamics, DreamEnv, DreamVecEnv, pessimistic_halt_reward
 from sb3_mi.dynamics import Critic, GaussianTransition
-from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
+from sb3_mi.dynamics.imitation import ModelImitation
 from sb3_mi.dynamics.learned_fns import resolve_env_fns
+from sb3_mi.model_learning import MIModelLearning
 from sb3_mi.persistence import MIPersistence
 from sb3_mi.policies import sync_policy_normalization, with_normalized_obs
+from sb3_mi.policy_validation import PolicyValidation
 from sb3_mi.recovery import Rollback
 from sb3_mi.trpo import MITRPO
-from sb3_mi.validation import check_env_fns, check_finite_stats, env_id_of, validate_settings, validate_spaces
+from sb3_mi.validation import check_env_fns, env_id_of, validate_settings, validate_spaces
 
 SelfMIAgent = TypeVar("SelfMIAgent", bound="MIAgent")
 
 
-class MIAgent(MIPersistence, BaseAlgorithm):
+class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
     """
     Model Imitation for model-based RL (Wu, Fan, Ramadge, Su): a Gaussian transition model learned by matching the
     distribution of its multi-step rollouts to the real ones with a WGAN (hinge loss, gradient penalty; the model is the
@@ -94,6 +95,18 @@ class MIAgent(MIPersistence, BaseAlgorithm):
     :param clip_terminates: A dream step that leaves the real data's box (``state_clip``) ends the episode as a
         termination with a pessimistic reward (:func:`sb3_mi.dream.pessimistic_halt_reward`), so the policy gains
         nothing by driving the model away from its data (see :class:`DreamDynamics`)
+    :param n_models: K, the members of an ensemble transition (not in the paper; ME-TRPO, MBPO): each trained by the
+        model-imitation update on its own data draws and rollouts, all stepped in one batched forward. 1: the paper's model
+    :param dream_member: How the dream uses the members (K > 1): "random" (a member per env per step), "mean", "elite"
+    :param n_elites: With ``dream_member="elite"``, the members (lowest l2 error on each new real collection, before
+        they are fitted on it) drawn from; None: all
+    :param disagreement_penalty: MOPO's lambda: dream rewards minus lambda times the members' disagreement (0: off)
+    :param disagreement_truncate: End a dream episode where the members' disagreement passes this (None: off)
+    :param policy_validation: ME-TRPO's stop (K > 1): every ``validation_freq`` TRPO iterations the deterministic policy's
+        return in each member, from ``n_dream_envs`` fixed real start states, is compared with the last check; if it
+        improved on fewer than ``validation_ratio`` of the members, the epoch's remaining TRPO iterations are skipped
+    :param validation_freq: TRPO iterations between two checks of ``policy_validation``
+    :param validation_ratio: Share of the members the return must improve on for the TRPO iterations to go on
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -162,6 +175,14 @@ class MIAgent(MIPersistence, BaseAlgorithm):
         state_clip: float | None = 1.0,
         clip_truncates: bool = False,
         clip_terminates: bool = False,
+        n_models: int = 1,
+        dream_member: str = "random",
+        n_elites: int | None = None,
+        disagreement_penalty: float = 0.0,
+        disagreement_truncate: float | None = None,
+        policy_validation: bool = False,
+        validation_freq: int = 5,
+        validation_ratio: float = 0.7,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -213,6 +234,13 @@ class MIAgent(MIPersistence, BaseAlgorithm):
         self.critic_kwargs = critic_kwargs or {}
         self.state_clip, self.clip_truncates, self.buffer_size = state_clip, clip_truncates, buffer_size
         self.clip_terminates, self.max_rollbacks = clip_terminates, max_rollbacks
+        self.n_models, self.dream_member, self.n_elites = n_models, dream_member, n_elites
+        self.disagreement_penalty, self.disagreement_truncate = disagreement_penalty, disagreement_truncate
+        self.policy_validation, self.validation_freq, self.validation_ratio = (
+            policy_validation,
+            validation_freq,
+            validation_ratio,
+        )
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)
@@ -241,9 +269,9 @@ class MIAgent(MIPersistence, BaseAlgorithm):
 
     def _setup_model(self) -> None:
         self.set_random_seed(self.seed)
-        self.transition = GaussianTransition(self.observation_space, self.action_space, **self.transition_kwargs).to(
-            self.device
-        )
+        self.transition = GaussianTransition(
+            self.observation_space, self.action_space, **self.transition_kwargs, n_models=self.n_models
+        ).to(self.device)
         self.transition.eval()
         self.critic = Critic(self.transition, **self.critic_kwargs).to(self.device)
         reward_fn, termination_fn, self.learned_fns = resolve_env_fns(
@@ -281,6 +309,10 @@ class MIAgent(MIPersistence, BaseAlgorithm):
             self.dream_initial_fraction,
             self.clip_truncates,
             self._halt_reward(),
+            self.dream_member,
+            self.n_elites,
+            self.disagreement_penalty,
+            self.disagreement_truncate,
         )
         self.dream_env = DreamVecEnv(
             self.dynamics, self.n_dream_envs, self.observation_space, self.action_space, self.dream_horizon, self.seed
@@ -299,6 +331,18 @@ class MIAgent(MIPersistence, BaseAlgorithm):
             **self.trpo_kwargs,
         )
         self.policy = self.trpo.policy
+        self.validation = None
+        if self.policy_validation:
+            gamma = self.trpo_kwargs["gamma"]
+            self.validation = PolicyValidation(
+                self.dynamics,
+                self.validation_freq,
+                self.validation_ratio,
+                self.n_dream_envs,
+                self.dream_horizon,
+                gamma,
+                self.seed,
+            )
         learned = [self.learned_fns, self.learned_fns.optimizer] if self.learned_fns is not None else []
         imitation = self.imitation
         self.model_rollback = Rollback(
@@ -320,84 +364,22 @@ class MIAgent(MIPersistence, BaseAlgorithm):
         if self.normalize_policy_obs:
             sync_policy_normalization(self.policy, self.transition.obs_normalizer)
 
-    def push_policy(self) -> None:
-        """Algorithm 1, line 5: push a frozen copy of pi_theta into the queue Q_pi (the oldest drops out past q)."""
-        self.policy_queue.append({k: v.detach().clone() for k, v in self.policy.state_dict().items()})
-        self.generation += 1
-
-    def queued_policies(self) -> list[ActorCriticPolicy]:
-        """:return: The queue Q_pi as policies, oldest first"""
-        while len(self._queue_modules) < len(self.policy_queue):
-            self._queue_modules.append(copy.deepcopy(self.policy))
-        for module, state in zip(self._queue_modules, self.policy_queue, strict=False):
-            module.load_state_dict(state)
-            module.set_training_mode(False)
-        return self._queue_modules[: len(self.policy_queue)]
-
-    def train_transition(self, n_updates: int) -> None:
-        """
-        Algorithm 1, lines 7-9: ``n_updates`` model-imitation updates of the transition and the critic on the real data
-        of the last q generations and the queued policies (and of the learned reward/termination heads, if any).
-
-        :param n_updates: Number of updates (n_transition)
-        """
-        start = time.perf_counter()
-        policies, history = self.queued_policies(), []
-        self.imitation.train()
-        self.model_rollback.save()
-        for _ in range(n_updates):
-            stats = self.imitation.update(self.real_data, policies)
-            if self.learned_fns is not None:
-                stats.update(self.learned_fns.update(self.real_data))
-            if self._kept(stats):
-                history.append(stats)
-        self.imitation.eval()
-        for key, value in mean_stats(history).items():
-            self.logger.record(f"mi/{key}", value)
-        self.logger.record("mi/rollbacks", self.model_rollback.total)
-        self.timings["model_imitation"] += time.perf_counter() - start
-
-    def fit_transition(self) -> None:
-        """
-        Fit the transition's mean to the real data by the L2 term alone, ``n_l2_steps`` steps after each real collection
-        (before the model-imitation updates refine it; not in the paper, see CHANGELOG.md).
-        """
-        if self.n_l2_steps == 0:
-            return
-        start = time.perf_counter()
-        self.imitation.train()
-        self.model_rollback.save()
-        fit = self.imitation.fit_l2(self.real_data, self.n_l2_steps, self.n_queue)
-        if self._kept(fit):
-            for key, value in fit.items():
-                self.logger.record(f"mi/{key}", value)
-        self.imitation.eval()
-        self.timings["model_imitation"] += time.perf_counter() - start
-
-    def _kept(self, stats: dict[str, float]) -> bool:
-        """
-        The recovery rule for one model update: kept if its statistics and the models' parameters are finite, else
-        rolled back to the last finite state (the batch dropped).
-
-        :param stats: The update's statistics
-        :return: Whether the update was kept
-        :raises FloatingPointError: After ``max_rollbacks`` rollbacks in a row, naming the part at fault
-        """
-        bad = sorted(key for key, value in stats.items() if not np.isfinite(value))
-        if self.model_rollback.check(not bad, f"generation {self.generation}: {', '.join(bad)}" if bad else ""):
-            return True
-        if self.model_rollback.exhausted:
-            check_finite_stats(stats, self.generation, self.max_rollbacks)
-            raise FloatingPointError(
-                f"The transition model's parameters became non-finite in {self.max_rollbacks} updates in a row at "
-                f"generation {self.generation}: lower model_learning_rate / critic_learning_rate or eta."
-            )
-        return False
-
     def reset_dream(self) -> None:
         """Start fresh dream episodes from real states, so the policy's next rollouts come from the current model."""
         self.trpo._last_obs = self.dream_env.reset()
         self.trpo._last_episode_starts = np.ones(self.dream_env.num_envs, dtype=bool)
+        if self.validation is not None:
+            self.validation.begin(self.policy)
+
+    def validation_stops(self, iteration: int) -> bool:
+        """
+        :param iteration: TRPO iterations done in the dream of the current epoch
+        :return: Whether ``policy_validation`` skips the epoch's remaining TRPO iterations now
+        """
+        if self.validation is None or not self.validation.stops(self.policy, iteration):
+            return False
+        self.logger.record("dream/validation_stops", self.validation.n_stops)
+        return True
 
     def make_dream_env(self, max_episode_steps: int | None = None) -> DreamEnv:
         """
@@ -417,6 +399,11 @@ class MIAgent(MIPersistence, BaseAlgorithm):
             self.logger.record("dream/ep_len_mean", safe_mean(list(self.dream_env.episode_lengths)))
         self.logger.record("dream/clipped_states", self.dynamics.n_clipped)
         self.logger.record("dream/halted_steps", self.dynamics.n_halted)
+        if (disagreement := self.dynamics.pop_disagreement()) is not None:
+            self.logger.record("dream/disagreement", disagreement)
+        if self.validation is not None:
+            self.logger.record("dream/validation_stops", self.validation.n_stops)
+            self.logger.record("dream/validation_improved", self.validation.last_improved)
         self.logger.record("mi/generation", self.generation)
         self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")

@@ -24,7 +24,8 @@ class ModelImitationCallback(BaseCallback):
             for N epochs:                                     (line 6)
                 n_transition model-imitation updates          (lines 7-9: Eq. (tloss) and Eq. (hinge-wgan-kai))
                 reset the dream from real start states
-                n_policy TRPO iterations in the dream         (lines 10-12: the rollouts between two such decisions)
+                n_policy TRPO iterations in the dream         (lines 10-12: the rollouts between two such decisions;
+                                                               fewer with policy_validation, ME-TRPO's stop)
 
     :param agent: The MIAgent that owns the real env, the data, the models and the inner TRPO
     :param callback: The user's callbacks, called on real env steps only (``model`` is the MIAgent)
@@ -38,15 +39,20 @@ class ModelImitationCallback(BaseCallback):
         self.total_timesteps, self.log_interval = total_timesteps, log_interval
         self.iteration = 0  # TRPO iterations since the last real collection
         self.epoch = 0  # epochs since the last real collection
+        self.n_iterations = 0  # TRPO iterations run since the last real collection (fewer than counted when validation stops)
         self.continue_training = True
 
     def _on_rollout_start(self) -> None:
         if not self.continue_training:
             return
         agent = self.agent
+        if agent.validation_stops(self.iteration % agent.n_policy):  # the policy no longer improves on most members
+            self.iteration += agent.n_policy - self.iteration % agent.n_policy
         if self.iteration % agent.n_policy == 0:
             if self.epoch % agent.n_epochs == 0:
-                self.iteration = self.epoch = 0
+                if agent.generation > 0:
+                    agent.logger.record("dream/policy_iterations", self.n_iterations)
+                self.iteration = self.epoch = self.n_iterations = 0
                 done = agent.num_timesteps >= self.total_timesteps
                 if agent.generation > 0 and (done or agent.generation % self.log_interval == 0):
                     agent.dump_logs()
@@ -65,6 +71,7 @@ class ModelImitationCallback(BaseCallback):
             agent.reset_dream()
             self.epoch += 1
         self.iteration += 1
+        self.n_iterations += 1
 
     def _on_step(self) -> bool:
         return self.continue_training

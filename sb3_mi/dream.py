@@ -44,6 +44,14 @@ class DreamDynamics:
         the observation space's own bounds do not count) ends the episode as a termination, and its reward is
         ``halt_reward()`` instead of the reward function's: a pessimistic value of a state the model knows nothing
         about (see :func:`pessimistic_halt_reward`), so the policy gains nothing by driving the model off its data
+    :param dream_member: How a step uses the members of an ensemble transition (K > 1): ``"random"``, a member drawn
+        per env per step (ME-TRPO, MBPO); ``"mean"``, the members' mean; ``"elite"``, a member drawn from the
+        ``n_elites`` with the lowest held-out l2 error (MBPO)
+    :param n_elites: Members drawn from with ``dream_member="elite"``
+    :param disagreement_penalty: lambda of MOPO (Yu et al., 2020): the reward of a step is lowered by lambda times the
+        members' disagreement about its next state (see ``disagreement``); 0: off
+    :param disagreement_truncate: A dream episode whose step the members disagree about by more than this ends there,
+        truncated; None: off
     """
 
     def __init__(
@@ -59,8 +67,15 @@ class DreamDynamics:
         initial_fraction: float = 0.0,
         clip_truncates: bool = False,
         halt_reward: Callable[[], float] | None = None,
+        dream_member: str = "random",
+        n_elites: int | None = None,
+        disagreement_penalty: float = 0.0,
+        disagreement_truncate: float | None = None,
     ) -> None:
         self.transition, self.start_states = transition, start_states
+        self.dream_member, self.n_elites = dream_member, n_elites or transition.n_models
+        self.disagreement_penalty, self.disagreement_truncate = disagreement_penalty, disagreement_truncate
+        self.disagreement_sum, self.n_steps = 0.0, 0  # for the mean disagreement since the last ``pop_disagreement``
         self.clip_truncates, self.halt_reward = clip_truncates, halt_reward
         self.initial_states, self.initial_fraction = initial_states, initial_fraction
         self.obs_low = th.as_tensor(observation_space.low, dtype=th.float64)
@@ -104,18 +119,52 @@ class DreamDynamics:
             self._bounds, self._bounds_for = (low.to(dtype), high.to(dtype)), states
         return self._bounds
 
+    def disagreement(self, members: th.Tensor) -> th.Tensor:
+        """
+        :param members: Every member's next states, (K, batch, obs_dim)
+        :return: The members' disagreement about each next state: the std across members, in units of the real states'
+            std, averaged over the state dims, (batch,)
+        """
+        std = self.transition.obs_normalizer.std.to(members.dtype)
+        return (members.std(dim=0) / std).mean(dim=-1)
+
+    def choose_member(self, members: th.Tensor, rng: np.random.Generator) -> th.Tensor:
+        """:return: The next states that ``dream_member`` makes of every member's, (K, batch, obs_dim) -> (batch, obs_dim)"""
+        if self.dream_member == "mean":
+            return members.mean(dim=0)
+        pool = self.transition.elites(self.n_elites) if self.dream_member == "elite" else th.arange(len(members))
+        drawn = pool[th.as_tensor(rng.integers(len(pool), size=members.shape[1]))]
+        return members[drawn, th.arange(members.shape[1])]
+
+    def pop_disagreement(self) -> float | None:
+        """:return: The mean disagreement of the dream steps since the last call (None for a single model or no step)"""
+        mean = self.disagreement_sum / self.n_steps if self.n_steps else None
+        self.disagreement_sum, self.n_steps = 0.0, 0
+        return mean
+
     @th.no_grad()
-    def step(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
+    def step(
+        self, obs: th.Tensor, actions: th.Tensor, rng: np.random.Generator | None = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """
         One batched dream step.
 
         :param obs: Current states (batch, obs_dim)
         :param actions: Actions (batch, act_dim), clipped here to the action space
-        :return: Next states, rewards (float32), terminations (bool, halts included) and truncations by the clip (bool;
-            all False unless ``clip_truncates``)
+        :param rng: Generator of the members drawn (``dream_member`` "random" or "elite"; a fresh one if None)
+        :return: Next states, rewards (float32), terminations (bool, halts included) and truncations by the clip or the
+            disagreement (bool; all False unless ``clip_truncates`` or ``disagreement_truncate``)
         """
         actions = th.clamp(actions.to(self.action_low.dtype), self.action_low, self.action_high).to(obs.dtype)
-        next_obs = self.transition.predict_mean(obs, actions)
+        disagreement = None
+        if self.transition.n_models == 1:
+            next_obs = self.transition.predict_mean(obs, actions)
+        else:  # one batched forward of every member
+            members = self.transition.member_means(obs, actions)
+            disagreement = self.disagreement(members)
+            self.disagreement_sum += float(disagreement.sum())
+            self.n_steps += len(disagreement)
+            next_obs = self.choose_member(members, rng if rng is not None else np.random.default_rng())
         low, high = self.state_bounds(obs.dtype)
         clipped = th.clamp(next_obs, low, high)
         dims_clipped = clipped != next_obs
@@ -133,6 +182,10 @@ class DreamDynamics:
             rewards = th.where(halted, th.as_tensor(self.halt_reward(), dtype=rewards.dtype), rewards)
             terminated = terminated | halted
         cut = was_clipped & ~terminated if self.clip_truncates else th.zeros_like(terminated)
+        if disagreement is not None:
+            rewards = rewards - self.disagreement_penalty * disagreement.float()
+            if self.disagreement_truncate is not None:
+                cut = cut | ((disagreement > self.disagreement_truncate) & ~terminated)
         return next_obs, rewards, terminated, cut
 
 
@@ -206,7 +259,7 @@ class DreamVecEnv(VecEnv):
 
     def step_wait(self) -> VecEnvStepReturn:
         assert self._actions is not None, "step_async must be called before step_wait"
-        next_states, rewards, terminated, cut = self.dynamics.step(self.states, self._actions)
+        next_states, rewards, terminated, cut = self.dynamics.step(self.states, self._actions, self.rng)
         self.elapsed += 1
         self.returns += rewards.double()
         truncated = ((self.elapsed >= self.max_episode_steps) & ~terminated) | cut
@@ -277,7 +330,7 @@ class DreamEnv(gym.Env):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         action_t = th.as_tensor(np.asarray(action, dtype=self.action_space.dtype)).reshape(1, -1)
-        self.state, reward, terminated, cut = self.dynamics.step(self.state, action_t)
+        self.state, reward, terminated, cut = self.dynamics.step(self.state, action_t, self.np_random)
         self.elapsed += 1
         truncated = (self.elapsed >= self.max_episode_steps and not bool(terminated[0])) or bool(cut[0])
         obs = self.state[0].numpy().astype(self.observation_space.dtype, copy=True)

@@ -39,9 +39,34 @@ def validate_settings(agent: Any) -> None:
         if getattr(agent, name) < 0:
             raise ValueError(f"{name} must be >= 0, got {getattr(agent, name)}")
     validate_dream_settings(agent)
+    validate_ensemble_settings(agent)
     for name in ("reward_fn", "termination_fn"):
         if getattr(agent, name) is not None and not callable(getattr(agent, name)):
             raise ValueError(f"{name} must be a callable (obs, action, next_obs) -> tensor of shape (batch,), or None")
+
+
+def validate_ensemble_settings(agent: Any) -> None:
+    """
+    :param agent: An MIAgent whose constructor arguments are set
+    :raises ValueError: If a setting of the ensemble (``n_models`` and how the dream uses the members) is invalid
+    """
+    if not isinstance(agent.n_models, int) or agent.n_models < 1:
+        raise ValueError(f"n_models must be an integer >= 1 (1: a single model, as in the paper), got {agent.n_models!r}")
+    if agent.dream_member not in ("random", "mean", "elite"):
+        raise ValueError(
+            f"dream_member must be 'random' (a member drawn per env per step), 'mean' (the members' mean) or 'elite' "
+            f"(drawn among the n_elites best on held-out data), got {agent.dream_member!r}"
+        )
+    if agent.n_elites is not None and not (isinstance(agent.n_elites, int) and 1 <= agent.n_elites <= agent.n_models):
+        raise ValueError(f"n_elites must be an integer in [1, n_models={agent.n_models}] or None, got {agent.n_elites!r}")
+    if agent.disagreement_penalty < 0:
+        raise ValueError(f"disagreement_penalty must be >= 0 (0: off), got {agent.disagreement_penalty}")
+    if agent.disagreement_truncate is not None and agent.disagreement_truncate <= 0:
+        raise ValueError(f"disagreement_truncate must be > 0 or None (off), got {agent.disagreement_truncate}")
+    if not isinstance(agent.validation_freq, int) or agent.validation_freq < 1:
+        raise ValueError(f"validation_freq must be an integer >= 1, got {agent.validation_freq!r}")
+    if not 0.0 <= agent.validation_ratio <= 1.0:
+        raise ValueError(f"validation_ratio must be in [0, 1], got {agent.validation_ratio}")
 
 
 def validate_dream_settings(agent: Any) -> None:

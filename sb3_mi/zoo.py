@@ -120,6 +120,9 @@ def sample_mi_params(trial: optuna.Trial, n_actions: int, n_envs: int, additiona
         "one_minus_gamma": lambda name: trial.suggest_float(name, 1e-3, 0.03, log=True),
         "one_minus_gae_lambda": lambda name: trial.suggest_float(name, 1e-3, 0.1, log=True),
         "net_arch": lambda name: trial.suggest_categorical(name, list(NET_ARCHS)),
+        "n_models": lambda name: trial.suggest_categorical(name, [1, 5, 7]),
+        "dream_member": lambda name: trial.suggest_categorical(name, ["random", "mean"]),
+        "disagreement_penalty": lambda name: trial.suggest_categorical(name, [0.0, 0.1, 1.0]),
     }
     target = {"one_minus_gamma": "gamma", "one_minus_gae_lambda": "gae_lambda", "net_arch": "policy_kwargs"}
     sampled = {name: suggest(name) for name, suggest in space.items() if target.get(name, name) not in FIXED_PARAMS}

@@ -32,6 +32,14 @@ def test_speed(tmp_path):
     assert set(row["split_s"]) == {"real_collection", "model_imitation", "dream_policy"}
 
 
+def test_speed_of_the_ensemble(tmp_path):
+    out = tmp_path / "speed.jsonl"
+    run("speed.py", "--env", "Pendulum-v1", "--ensemble", "1", "3", "--out", str(out), "--hyperparams", *TINY, cwd=tmp_path)
+    row = json.loads(out.read_text().splitlines()[-1])
+    assert set(row["ensemble"]) == {"1", "3"} and set(row["ensemble"]["3"]["dream_steps_per_s"]) == {"16", "256"}
+    assert row["ensemble"]["3"]["model_update_ms"] > 0 and "update_vs_k_single" in row["ensemble"]["3"]
+
+
 def test_model_error(tmp_path):
     out, png = tmp_path / "model_error.jsonl", tmp_path / "error.png"
     args = ["--env", "Pendulum-v1", "--timesteps", "200", "--held-out-steps", "300", "--max-k", "10"]

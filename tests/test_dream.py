@@ -106,7 +106,7 @@ def test_runaway_dream_states_are_clipped_counted_and_optionally_cut(clip_trunca
 
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, clip_truncates=clip_truncates, **TINY).learn(200)
     with th.no_grad():  # a model that runs away: every predicted delta is 1000 state-stds
-        agent.transition.net[-1].bias[: agent.transition.obs_dim] = 1000.0
+        agent.transition.net[-1].bias[:, : agent.transition.obs_dim] = 1000.0
     dream: DreamVecEnv = agent.dream_env
     dream.reset()
     before = agent.dynamics.n_clipped
@@ -144,12 +144,12 @@ def test_leaving_the_data_box_halts_with_the_pessimistic_reward():
     agent.dynamics.state_bounds()
     assert agent.dynamics._data_bounded[0][2]  # the lower bound of thdot (-7.996: the data's -6.65 minus 10% of its range)
     with th.no_grad():
-        agent.transition.net[-1].bias[: agent.transition.obs_dim] = 0.0
-        agent.transition.net[-1].weight[: agent.transition.obs_dim] = 0.0
+        agent.transition.net[-1].bias[:, : agent.transition.obs_dim] = 0.0
+        agent.transition.net[-1].weight[:, : agent.transition.obs_dim] = 0.0
     _, _, terminated, _ = agent.dynamics.step(states, th.zeros(len(states), 1))
     assert not terminated.any()  # the model predicts no change: inside the box, nothing halts
     with th.no_grad():
-        agent.transition.net[-1].bias[2] = -1e4  # thdot runs away
+        agent.transition.net[-1].bias[:, 2] = -1e4  # thdot runs away
     next_obs, rewards, terminated, truncated = agent.dynamics.step(states, th.zeros(len(states), 1))
     assert terminated.all() and not truncated.any() and th.allclose(rewards, th.full_like(rewards, halt))
     assert agent.dynamics.n_halted == len(states)

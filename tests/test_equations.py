@@ -122,10 +122,11 @@ def test_steps_to_end():
     assert steps_to_end(np.array([False, False, True, False, True])).tolist() == [3, 2, 1, 2, 1]
 
 
-def test_inference_net_follows_the_parameters():
-    # the dream's folded copy of the spectrally normalised net must always equal the net itself
+@pytest.mark.parametrize("n_models", [1, 3])
+def test_inference_net_follows_the_parameters(n_models):
+    # the dream's folded copy of the spectrally normalised net must always equal the net itself, for every member
     env = gym.make("Hopper-v5")
-    model = GaussianTransition(env.observation_space, env.action_space, net_arch=[16, 16])
+    model = GaussianTransition(env.observation_space, env.action_space, net_arch=[16, 16], n_models=n_models)
     model.obs_normalizer.update(th.randn(100, 11, dtype=th.float64))
     obs, action = th.randn(5, 11, dtype=th.float64), th.rand(5, 3)
     optimizer = th.optim.Adam(model.parameters(), lr=1e-2)
@@ -136,5 +137,6 @@ def test_inference_net_follows_the_parameters():
         optimizer.step()
         model.eval()
         expected = model.to_next_obs(obs, model(obs, action)[0]).detach()
-        th.testing.assert_close(model.predict_mean(obs, action), expected)
+        th.testing.assert_close(model.member_means(obs, action), expected, rtol=1e-5, atol=1e-5)
+        th.testing.assert_close(model.predict_mean(obs, action), expected.mean(dim=0), rtol=1e-5, atol=1e-5)
     assert not any("inference" in key for key in model.state_dict())

@@ -76,6 +76,7 @@ def test_one_ppo_update_raises_the_pseudo_reward(pendulum_data):
 
     chunk = data.generations[0]
     starts, lengths = data.sample_segments(chunk, 256, 5, generator=th.Generator().manual_seed(1))
+    starts, lengths = starts[None], lengths[None]  # one member
     low, high = -2 * th.ones(1), 2 * th.ones(1)
 
     def mean_reward() -> float:
@@ -86,7 +87,7 @@ def test_one_ppo_update_raises_the_pseudo_reward(pendulum_data):
 
     before = mean_reward()
     fake = synthetic_rollouts(transition, RandomPolicy(), chunk.obs[starts], lengths, 5, never_terminates, low, high)
-    stats = imitation.transition_step(fake, chunk.obs, chunk.actions, chunk.next_obs)
+    stats = imitation.transition_step(fake, chunk.obs[None], chunk.actions[None], chunk.next_obs[None])
     after = mean_reward()
     assert after > before + 0.01, (before, after)
     assert 0.5 < stats["ratio_mean"] < 1.5 and stats["ratio_max"] > 1.0
@@ -128,8 +129,8 @@ def test_l2_data_all_draws_the_l2_rows_from_every_generation(pendulum_data, mode
         transition, critic = make_models(env, two)
         imitation = ModelImitation(transition, critic, never_terminates, model_loss=model_loss, horizon=5, l2_data=l2_data)
 
-        def record(fake, obs, actions, next_obs, key=l2_data):
-            seen[key] = obs
+        def record(fake, obs, actions, next_obs, mask=None, key=l2_data):
+            seen[key] = obs.flatten(0, 1)  # (K, n, obs_dim): every member's rows
             return {}
 
         imitation.transition_step = record

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_mi import MIAgent
 
@@ -81,6 +82,11 @@ def test_a_zip_saved_by_version_0_1_0_loads():
     agent.load_replay_buffer(path.with_suffix(".real.pkl"))
     obs, _ = env.reset(seed=0)
     assert env.observation_space.contains(obs)
+    # and it trains on: its single model's weights and Adam moments became member 0 of the stacked ensemble (K = 1)
+    assert agent.transition.n_models == 1 and agent.transition.net[0].bias.shape == (1, 32)
+    agent.set_env(make_vec_env("Pendulum-v1", n_envs=1, seed=0))
+    agent.learn(200, reset_num_timesteps=False)
+    assert agent.num_timesteps == 600
 
 
 class Fall(gym.Env):

@@ -225,9 +225,12 @@ def test_registered_with_the_zoo() -> None:
         "n_epochs": 2, "eta": 5.0, "n_transition": 50, "n_policy": 10, "horizon": 20, "ent_coef": 1e-7, "n_queue": 2,
         "model_learning_rate": 1e-3, "critic_learning_rate": 1e-4, "learning_rate": 1e-3, "target_kl": 0.01,
         "one_minus_gamma": 0.01, "one_minus_gae_lambda": 0.05, "net_arch": "small",
+        "n_models": 5, "dream_member": "random", "disagreement_penalty": 0.1,
     }  # fmt: skip
     params = zoo.sample_mi_params(optuna.trial.FixedTrial(fixed), 1, 1, {})
     assert params["gamma"] == pytest.approx(0.99) and params["gae_lambda"] == pytest.approx(0.95)
+    assert params["n_models"] == 5 and params["dream_member"] == "random" and params["disagreement_penalty"] == 0.1
+    MIAgent("MlpPolicy", "Pendulum-v1", **params)  # every sampled key is a constructor argument
     assert params["policy_kwargs"]["net_arch"] == dict(pi=[64, 64], vf=[64, 64])
 
 

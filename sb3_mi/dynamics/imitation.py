@@ -13,7 +13,8 @@ from torch import nn
 
 from sb3_mi.data import RealTransitions
 from sb3_mi.dynamics.critic import Critic, gradient_penalty, hinge_loss, wasserstein_estimate
-from sb3_mi.dynamics.rollouts import Segments, TerminationFn, real_segments, synthetic_rollouts
+from sb3_mi.dynamics.ensemble import clip_grad_norm_per_member, masked_mean
+from sb3_mi.dynamics.rollouts import Segments, TerminationFn, pack_rows, real_segments, synthetic_rollouts
 from sb3_mi.dynamics.transition import GaussianTransition, gaussian_log_prob, l2_distance, mlp
 
 
@@ -56,18 +57,21 @@ def probability_ratio(log_prob: th.Tensor, old_log_prob: th.Tensor) -> th.Tensor
     return th.exp((log_prob - old_log_prob).clamp(-LOG_RATIO_BOUND, LOG_RATIO_BOUND))
 
 
-def ppo_objective(log_prob: th.Tensor, old_log_prob: th.Tensor, advantages: th.Tensor, clip_range: float) -> th.Tensor:
+def ppo_objective(
+    log_prob: th.Tensor, old_log_prob: th.Tensor, advantages: th.Tensor, clip_range: float, mask: th.Tensor | None = None
+) -> th.Tensor:
     """
     L_PPO of Eq. (obj_ppo): E_t[min(r_t A_t, clip(r_t, 1 - eps, 1 + eps) A_t)], r_t = T_phi(s_{t+1}|s_t,a_t) / T_phi_old(...).
 
-    :param log_prob: log T_phi of the sampled transitions
+    :param log_prob: log T_phi of the sampled transitions, (n,) or (K, n): each member's own
     :param old_log_prob: log T_phi_old of the same transitions (at sampling time)
     :param advantages: Advantages
     :param clip_range: epsilon
-    :return: Scalar objective, to maximise
+    :param mask: The rows that exist, (K, n) (None: all)
+    :return: The objective, to maximise: a scalar for (n,) inputs, one a member for (K, n)
     """
     ratio = probability_ratio(log_prob, old_log_prob)
-    return th.min(ratio * advantages, th.clamp(ratio, 1 - clip_range, 1 + clip_range) * advantages).mean()
+    return masked_mean(th.min(ratio * advantages, th.clamp(ratio, 1 - clip_range, 1 + clip_range) * advantages), mask)
 
 
 def transition_loss(ppo: th.Tensor, l2: th.Tensor, eta: float) -> th.Tensor:
@@ -78,7 +82,10 @@ def transition_loss(ppo: th.Tensor, l2: th.Tensor, eta: float) -> th.Tensor:
 class ModelImitation(nn.Module):
     """
     The transition learner of Model Imitation. Holds the optimizers of the transition and the critic and a value
-    network for the transition's PPO (state (s, a, k/horizon) of the transition MDP).
+    network for the transition's PPO (state (s, a, k/horizon) of the transition MDP). The members of an ensemble
+    transition (K = ``transition.n_models``) are trained side by side, each on its own draw of real segments and its own
+    synthetic rollouts and by its own loss; the critic and the value net are shared: the critic tells real from the
+    members' rollouts (the mixture of the members), the value net averages over the members' MDPs.
 
     :param transition: The Gaussian transition model (the generator)
     :param critic: The WGAN critic
@@ -140,11 +147,13 @@ class ModelImitation(nn.Module):
         self.transition_optimizer = th.optim.Adam(transition.parameters(), lr=learning_rate)
         self.critic_optimizer = th.optim.Adam(critic.parameters(), lr=critic_learning_rate, betas=(0.5, 0.9))
         self.value_optimizer = th.optim.Adam(self.value_net.parameters(), lr=learning_rate)
+        self.transition_optimizer.register_load_state_dict_pre_hook(_stacked_moments)
 
     def values(self, segments: Segments) -> th.Tensor:
-        """:return: V(s_k, a_k, k / horizon) of the transition MDP, shape (batch, horizon)"""
-        batch, horizon = segments.valid.shape
-        inputs = self.transition.inputs(segments.obs.flatten(0, 1), segments.actions.flatten(0, 1))
+        """:return: V(s_k, a_k, k / horizon) of the transition MDP, shape (K * batch, horizon)"""
+        horizon = segments.valid.shape[-1]
+        batch = segments.valid.numel() // horizon
+        inputs = self.transition.inputs(segments.obs.flatten(0, 2), segments.actions.flatten(0, 2))
         time = (th.arange(horizon, device=inputs.device, dtype=inputs.dtype) / horizon).repeat(batch)[:, None]
         return self.value_net(th.cat([inputs, time], dim=-1)).view(batch, horizon)
 
@@ -155,15 +164,18 @@ class ModelImitation(nn.Module):
 
         :param data: The real transitions
         :param policies: The queued policies, oldest first, one per generation in ``data.last(len(policies))``
-        :return: Real and synthetic segments, concatenated over the queue (no synthetic ones for the L2 ablation)
+        :return: Real and synthetic segments (K, batch, horizon, ...), concatenated over the queue in each member's batch
+            (no synthetic ones for the L2 ablation)
         """
         chunks = data.last(len(policies))
         policies = policies[-len(chunks) :]
         low = self.transition.action_center - self.transition.action_half_range
         high = self.transition.action_center + self.transition.action_half_range
+        n_models = self.transition.n_models
         real, fake = [], []
         for chunk, policy in zip(chunks, policies, strict=True):
-            starts, lengths = data.sample_segments(chunk, self.batch_size, self.horizon)
+            starts, lengths = data.sample_segments(chunk, n_models * self.batch_size, self.horizon)
+            starts, lengths = starts.view(n_models, -1), lengths.view(n_models, -1)  # each member its own draw
             real.append(real_segments(chunk, starts, lengths, self.horizon))
             if self.model_loss == "wgan":
                 fake.append(
@@ -171,15 +183,7 @@ class ModelImitation(nn.Module):
                         self.transition, policy, chunk.obs[starts], lengths, self.horizon, self.termination_fn, low, high
                     )
                 )
-
-        def cat(parts: list[Segments]) -> Segments:
-            fields = ("obs", "actions", "next_obs", "valid", "deltas")
-            joined = {
-                name: th.cat([getattr(p, name) for p in parts]) for name in fields if getattr(parts[0], name) is not None
-            }
-            return Segments(**joined)
-
-        return cat(real), cat(fake) if fake else None
+        return Segments.cat(real), Segments.cat(fake) if fake else None
 
     def critic_step(self, real: th.Tensor, fake: th.Tensor) -> dict[str, float]:
         """
@@ -212,27 +216,33 @@ class ModelImitation(nn.Module):
         net's estimates and GAE over each rollout.
 
         :param fake: Synthetic rollouts
-        :return: Pseudo-rewards (batch, horizon); values (batch, horizon), with their graph for the value net's step;
-            advantages and returns on the valid steps (flat, no graph)
+        :return: Pseudo-rewards (K * batch, horizon); values (K * batch, horizon), with their graph for the value net's
+            step; advantages on every step (K, batch, horizon) and returns on the valid steps (flat), with no graph
         """
-        valid = fake.valid
+        valid = fake.valid.flatten(0, 1)
         values = self.values(fake)  # the value net is not touched by the transition's steps: one forward serves both uses
         with th.no_grad():
-            rewards = self.critic(Critic.features(self.transition, fake.obs, fake.actions, fake.next_obs).flatten(0, 1))
+            rewards = self.critic(Critic.features(self.transition, fake.obs, fake.actions, fake.next_obs).flatten(0, 2))
             rewards = rewards.view(valid.shape)
             advantages_all = gae(rewards, values.detach(), valid, self.gamma, self.gae_lambda)
             returns = (advantages_all + values.detach())[valid]
-            advantages = advantages_all[valid]
             if self.normalize_advantage:
-                advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
-        return rewards, values, advantages, returns
+                valid_advantages = advantages_all[valid]
+                advantages_all = (advantages_all - valid_advantages.mean()) / (valid_advantages.std() + 1e-8)
+        return rewards, values, advantages_all.view(fake.valid.shape), returns
 
-    def _step_transition(self, loss: th.Tensor) -> None:
+    def _step_transition(self, losses: th.Tensor) -> None:
+        """One Adam step of every member on its own loss (``losses``, (K,)), its gradient clipped on its own."""
         self.transition_optimizer.zero_grad()
-        loss.backward()
+        losses.sum().backward()
         if self.max_grad_norm is not None:
-            nn.utils.clip_grad_norm_(self.transition.parameters(), self.max_grad_norm)
+            clip_grad_norm_per_member(self.transition.parameters(), self.max_grad_norm, self.transition.n_models)
         self.transition_optimizer.step()
+
+    def _draw_transitions(self, data: RealTransitions, n: int, last: int | None = None) -> tuple[th.Tensor, ...]:
+        """:return: ``n`` real transitions for each member, each its own draw (``data.sample_transitions``), (K, n, ...)"""
+        n_models = self.transition.n_models
+        return tuple(t.view(n_models, n, *t.shape[1:]) for t in data.sample_transitions(n_models * n, last=last))
 
     def fit_l2(self, data: RealTransitions, n_steps: int, n_queue: int) -> dict[str, float]:
         """
@@ -249,46 +259,62 @@ class ModelImitation(nn.Module):
         last = None if self.l2_data == "all" else n_queue
         losses = []
         for _ in range(n_steps):
-            loss = self.transition.l2_loss(*data.sample_transitions(self.batch_size * self.horizon, last=last))
+            loss = self.transition.l2_loss(*self._draw_transitions(data, self.batch_size * self.horizon, last=last))
             self._step_transition(self.eta * loss)
-            losses.append(loss.item())
+            losses.append(loss.mean().item())
         return {"l2_fit_first": losses[0], "l2_fit_last": losses[-1]} if losses else {}
 
+    @th.no_grad()
+    def heldout_error(self, data: RealTransitions) -> th.Tensor:
+        """
+        :return: Each member's L2 term (Eq. tloss) on the newest generation of real data, (K,): held out from every
+            member if called before the model is fitted on it (MBPO ranks its elites on held-out data)
+        """
+        newest = data.last(1)[0]
+        return self.transition.l2_loss(newest.obs, newest.actions, newest.next_obs)
+
     def transition_step(
-        self, fake: Segments | None, real_obs: th.Tensor, real_actions: th.Tensor, real_next: th.Tensor
-    ) -> dict:
+        self, fake: Segments | None, real_obs: th.Tensor, real_actions: th.Tensor, real_next: th.Tensor,
+        real_mask: th.Tensor | None = None,
+    ) -> dict:  # fmt: skip
         """
         Update the transition by Eq. (tloss): PPO on the critic's (untruncated) pseudo-reward f over the synthetic
         rollouts, plus eta times the L2 loss on the real triples. With ``model_loss="l2"`` only the L2 term is used.
+        Each member is stepped on its own rollouts and real triples.
 
         :param fake: Synthetic rollouts (with their sampled deltas)
-        :param real_obs: Real states
+        :param real_obs: Real states, (K, n, obs_dim): member k's in row k
         :param real_actions: Real actions
         :param real_next: Real next states
+        :param real_mask: The real rows that exist, (K, n) (None: all)
         :return: Statistics to log
         """
         stats: dict[str, float] = {}
         if self.model_loss == "l2":
-            loss = self.transition.l2_loss(real_obs, real_actions, real_next)
+            mean, _ = self.transition(real_obs, real_actions)
+            loss = l2_distance(mean, self.transition.normalized_delta(real_obs, real_next), real_mask)
             self._step_transition(loss)
-            return {"l2_loss": loss.item()}
-        assert fake is not None, "model_loss='wgan' needs synthetic rollouts"
-        valid = fake.valid
-        obs, actions, deltas = fake.rows("obs", "actions", "deltas")
-        rewards, values, advantages, returns = self.advantages(fake)
+            return {"l2_loss": loss.mean().item()}
+        assert fake is not None and fake.deltas is not None, "model_loss='wgan' needs synthetic rollouts"
+        rewards, values, advantages_all, returns = self.advantages(fake)
+        (obs, actions, deltas, advantages), fake_mask = pack_rows(
+            [fake.obs, fake.actions, fake.deltas, advantages_all], fake.valid
+        )
         # one forward a PPO epoch serves both terms: the synthetic rows give log T_phi, the real rows the L2 loss
-        n_fake, real_delta = len(obs), self.transition.normalized_delta(real_obs, real_next)
-        both_obs, both_actions = th.cat([obs, real_obs.to(obs.dtype)]), th.cat([actions, real_actions.to(actions.dtype)])
+        n_fake, real_delta = obs.shape[1], self.transition.normalized_delta(real_obs, real_next)
+        both_obs = th.cat([obs, real_obs.to(obs.dtype)], dim=1)
+        both_actions = th.cat([actions, real_actions.to(actions.dtype)], dim=1)
         old_log_prob = None
         for _ in range(self.n_ppo_epochs):
             mean, log_std = self.transition(both_obs, both_actions)
-            log_prob = gaussian_log_prob(mean[:n_fake], log_std[:n_fake], deltas)
+            log_prob = gaussian_log_prob(mean[:, :n_fake], log_std[:, :n_fake], deltas)
             if old_log_prob is None:  # T_phi_old: the model as it sampled, i.e. before its first step on this batch
                 old_log_prob = log_prob.detach()
-            ppo = ppo_objective(log_prob, old_log_prob, advantages, self.clip_range)
-            l2 = l2_distance(mean[n_fake:], real_delta)
+            ppo = ppo_objective(log_prob, old_log_prob, advantages, self.clip_range, fake_mask)
+            l2 = l2_distance(mean[:, n_fake:], real_delta, real_mask)
             loss = transition_loss(ppo, l2, self.eta)
             self._step_transition(loss)
+        valid = fake.valid.flatten(0, 1)
         value_loss = (values[valid] - returns).pow(2).mean()
         self.value_optimizer.zero_grad()
         value_loss.backward()
@@ -296,11 +322,12 @@ class ModelImitation(nn.Module):
         assert old_log_prob is not None, "model_ppo_epochs >= 1"
         with th.no_grad():
             ratio = probability_ratio(log_prob, old_log_prob)
+            ratio = ratio if fake_mask is None else ratio[fake_mask]
         stats.update(
             pseudo_reward=rewards[valid].mean().item(),
-            ppo_objective=ppo.item(),
-            l2_loss=l2.item(),
-            transition_loss=loss.item(),
+            ppo_objective=ppo.mean().item(),
+            l2_loss=l2.mean().item(),
+            transition_loss=loss.mean().item(),
             ratio_mean=ratio.mean().item(),
             ratio_max=ratio.max().item(),
             clip_fraction=((ratio - 1).abs() > self.clip_range).float().mean().item(),
@@ -317,17 +344,33 @@ class ModelImitation(nn.Module):
         :return: Statistics to log
         """
         real, fake = self.sample(data, policies)
-        real_obs, real_actions, real_next = real.rows("obs", "actions", "next_obs")
         stats: dict[str, float] = {}
         if fake is not None:
-            real_features = Critic.features(self.transition, real_obs, real_actions, real_next)
+            real_features = Critic.features(self.transition, *real.rows("obs", "actions", "next_obs"))
             fake_features = Critic.features(self.transition, *fake.rows("obs", "actions", "next_obs"))
             stats.update(self.critic_step(real_features, fake_features))
             stats["synthetic_steps"] = float(fake.valid.sum().item())
         if self.l2_data == "all":
-            real_obs, real_actions, real_next = data.sample_transitions(len(real_obs))
-        stats.update(self.transition_step(fake, real_obs, real_actions, real_next))
+            n_real = int(real.valid.sum()) // self.transition.n_models
+            (real_obs, real_actions, real_next), real_mask = self._draw_transitions(data, n_real), None
+        else:
+            (real_obs, real_actions, real_next), real_mask = real.member_rows("obs", "actions", "next_obs")
+        stats.update(self.transition_step(fake, real_obs, real_actions, real_next, real_mask))
         return stats
+
+
+def _stacked_moments(optimizer: th.optim.Optimizer, state_dict: dict) -> dict:
+    """
+    Load-state-dict pre-hook of the transition's optimizer: Adam's moments saved for the single model of sb3-mi 0.2.0
+    and older, (out, in), are member 0 of the stacked (1, out, in) parameters they now belong to.
+    """
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    saved_ids = [i for group in state_dict["param_groups"] for i in group["params"]]
+    for param, saved_id in zip(params, saved_ids, strict=False):
+        for key, value in state_dict["state"].get(saved_id, {}).items():
+            if key != "step" and isinstance(value, th.Tensor) and value.dim() == param.dim() - 1:
+                state_dict["state"][saved_id][key] = value.unsqueeze(0)
+    return state_dict
 
 
 def mean_stats(history: list[dict[str, float]]) -> dict[str, float]:

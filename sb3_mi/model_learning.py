@@ -1,0 +1,121 @@
+"""
+The model side of MIAgent's generations: the policy queue Q_pi, the L2 fit after each real collection, the
+model-imitation updates (Algorithm 1, lines 5 and 7-9) and the recovery rule of a non-finite update.
+"""
+
+import copy
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from sb3_mi.data import RealTransitions
+from sb3_mi.dynamics import GaussianTransition
+from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
+from sb3_mi.recovery import Rollback
+from sb3_mi.validation import check_finite_stats
+
+
+class MIModelLearning(BaseAlgorithm):
+    """
+    The policy queue and the updates of the transition model (and of the critic) of :class:`sb3_mi.MIAgent`. A base
+    class of MIAgent only.
+    """
+
+    policy: ActorCriticPolicy
+    policy_queue: deque[dict[str, th.Tensor]]
+    _queue_modules: list[ActorCriticPolicy]
+    generation: int
+    transition: GaussianTransition
+    imitation: ModelImitation
+    real_data: RealTransitions
+    learned_fns: Any
+    model_rollback: Rollback
+    timings: dict[str, float]
+    n_models: int
+    n_l2_steps: int
+    n_queue: int
+    max_rollbacks: int
+
+    def push_policy(self) -> None:
+        """Algorithm 1, line 5: push a frozen copy of pi_theta into the queue Q_pi (the oldest drops out past q)."""
+        self.policy_queue.append({k: v.detach().clone() for k, v in self.policy.state_dict().items()})
+        self.generation += 1
+
+    def queued_policies(self) -> list[ActorCriticPolicy]:
+        """:return: The queue Q_pi as policies, oldest first"""
+        while len(self._queue_modules) < len(self.policy_queue):
+            self._queue_modules.append(copy.deepcopy(self.policy))
+        for module, state in zip(self._queue_modules, self.policy_queue, strict=False):
+            module.load_state_dict(state)
+            module.set_training_mode(False)
+        return self._queue_modules[: len(self.policy_queue)]
+
+    def train_transition(self, n_updates: int) -> None:
+        """
+        Algorithm 1, lines 7-9: ``n_updates`` model-imitation updates of the transition and the critic on the real data
+        of the last q generations and the queued policies (and of the learned reward/termination heads, if any).
+
+        :param n_updates: Number of updates (n_transition)
+        """
+        start = time.perf_counter()
+        policies, history = self.queued_policies(), []
+        self.imitation.train()
+        self.model_rollback.save()
+        for _ in range(n_updates):
+            stats = self.imitation.update(self.real_data, policies)
+            if self.learned_fns is not None:
+                stats.update(self.learned_fns.update(self.real_data))
+            if self._kept(stats):
+                history.append(stats)
+        self.imitation.eval()
+        for key, value in mean_stats(history).items():
+            self.logger.record(f"mi/{key}", value)
+        self.logger.record("mi/rollbacks", self.model_rollback.total)
+        self.timings["model_imitation"] += time.perf_counter() - start
+
+    def fit_transition(self) -> None:
+        """
+        Fit the transition's mean to the real data by the L2 term alone, ``n_l2_steps`` steps after each real collection
+        (before the model-imitation updates refine it; not in the paper, see CHANGELOG.md). An ensemble first ranks its
+        members by their error on the new collection, which none of them has been fitted on (the elites).
+        """
+        start = time.perf_counter()
+        if self.n_models > 1:  # the new collection is held out from every member until now: it ranks the elites
+            self.transition.member_error.copy_(self.imitation.heldout_error(self.real_data))
+            self.logger.record("mi/heldout_l2_best", float(self.transition.member_error.min()))
+            self.logger.record("mi/heldout_l2_worst", float(self.transition.member_error.max()))
+        if self.n_l2_steps == 0:
+            return
+        self.imitation.train()
+        self.model_rollback.save()
+        fit = self.imitation.fit_l2(self.real_data, self.n_l2_steps, self.n_queue)
+        if self._kept(fit):
+            for key, value in fit.items():
+                self.logger.record(f"mi/{key}", value)
+        self.imitation.eval()
+        self.timings["model_imitation"] += time.perf_counter() - start
+
+    def _kept(self, stats: dict[str, float]) -> bool:
+        """
+        The recovery rule for one model update: kept if its statistics and the models' parameters are finite, else
+        rolled back to the last finite state (the batch dropped).
+
+        :param stats: The update's statistics
+        :return: Whether the update was kept
+        :raises FloatingPointError: After ``max_rollbacks`` rollbacks in a row, naming the part at fault
+        """
+        bad = sorted(key for key, value in stats.items() if not np.isfinite(value))
+        if self.model_rollback.check(not bad, f"generation {self.generation}: {', '.join(bad)}" if bad else ""):
+            return True
+        if self.model_rollback.exhausted:
+            check_finite_stats(stats, self.generation, self.max_rollbacks)
+            raise FloatingPointError(
+                f"The transition model's parameters became non-finite in {self.max_rollbacks} updates in a row at "
+                f"generation {self.generation}: lower model_learning_rate / critic_learning_rate or eta."
+            )
+        return False

@@ -1,0 +1,92 @@
+"""
+ME-TRPO's policy validation (Kurutach et al., 2018) for an ensemble dream: the policy's TRPO iterations in the dream go
+on only while its return improves on most members, each member judged on its own from the same real start states.
+"""
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.policies import BasePolicy
+
+from sb3_mi.dream import DreamDynamics
+
+
+@th.no_grad()
+def member_returns(policy: BasePolicy, dynamics: DreamDynamics, starts: th.Tensor, horizon: int, gamma: float) -> th.Tensor:
+    """
+    The deterministic policy's discounted return in each member of the ensemble separately: one batched rollout of
+    every member from the same start states, on each member's own mean prediction (no member is drawn).
+
+    :param policy: The policy (its deterministic action)
+    :param dynamics: The dream dynamics (transition, reward and termination functions, action and state bounds)
+    :param starts: Real start states, (n, obs_dim)
+    :param horizon: Rollout length
+    :param gamma: Discount factor
+    :return: The mean return over the start states of each member, (K,)
+    """
+    transition = dynamics.transition
+    n_models, n = transition.n_models, len(starts)
+    obs = starts.expand(n_models, *starts.shape).clone()
+    alive = th.ones(n_models, n, dtype=th.bool)
+    returns = th.zeros(n_models, n, dtype=th.float64)
+    low, high = dynamics.state_bounds(obs.dtype)
+    for step in range(horizon):
+        flat = obs.flatten(0, 1)
+        predicted, _ = policy.predict(flat.float().numpy(), deterministic=True)
+        low_action, high_action = dynamics.action_low.to(obs.dtype), dynamics.action_high.to(obs.dtype)
+        actions = th.clamp(th.as_tensor(predicted, dtype=obs.dtype), low_action, high_action)
+        next_obs = th.clamp(transition.member_means(obs, actions.view(n_models, n, -1)), low, high)
+        flat_next = next_obs.flatten(0, 1)
+        rewards = dynamics.reward_fn(flat, actions, flat_next).reshape(n_models, n).double()
+        returns += gamma**step * rewards * alive
+        alive &= ~dynamics.termination_fn(flat, actions, flat_next).reshape(n_models, n).bool()
+        obs = next_obs
+    return returns.mean(dim=1)
+
+
+class PolicyValidation:
+    """
+    Stops the TRPO iterations of an epoch in the dream when the policy stopped improving on most members: every
+    ``freq`` iterations, the deterministic policy's return in each member from a fixed set of real start states (drawn
+    when the epoch's dream starts) is compared with the last check; if it rose on fewer than ``ratio`` of the members,
+    the epoch's remaining iterations are skipped (ME-TRPO). It saves their compute too.
+
+    :param dynamics: The dream dynamics
+    :param freq: TRPO iterations between two checks
+    :param ratio: Share of the members on which the return must have improved to go on
+    :param n_starts: Number of real start states of the check
+    :param horizon: Length of the check's rollouts
+    :param gamma: Discount of the check's returns
+    :param seed: Seed of the draw of start states
+    """
+
+    def __init__(
+        self, dynamics: DreamDynamics, freq: int, ratio: float, n_starts: int, horizon: int, gamma: float, seed: int | None
+    ) -> None:
+        self.dynamics, self.freq, self.ratio, self.n_starts = dynamics, freq, ratio, n_starts
+        self.horizon, self.gamma = horizon, gamma
+        self.rng = np.random.default_rng(seed)
+        self.starts: th.Tensor | None = None
+        self.last: th.Tensor | None = None
+        self.n_stops = 0  # epochs cut short
+        self.last_improved = float("nan")  # share of the members that improved at the last check
+
+    def begin(self, policy: BasePolicy) -> None:
+        """A new epoch's dream (a new model): draw the start states and the policy's returns to beat."""
+        self.starts = self.dynamics.draw_start_states(self.rng, self.n_starts)
+        self.last = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
+
+    def stops(self, policy: BasePolicy, iteration: int) -> bool:
+        """
+        :param policy: The policy after ``iteration`` TRPO iterations of the epoch
+        :param iteration: TRPO iterations done in the epoch
+        :return: Whether the epoch's remaining iterations are skipped (checked every ``freq`` iterations only)
+        """
+        if iteration == 0 or iteration % self.freq != 0 or self.starts is None or self.last is None:
+            return False
+        returns = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
+        self.last_improved = float((returns > self.last).double().mean())
+        self.last = returns
+        if self.last_improved < self.ratio:
+            self.n_stops += 1
+            return True
+        return False

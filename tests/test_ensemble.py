@@ -1,0 +1,201 @@
+"""The ensemble transition (n_models): K members in one batched module, and K = 1 exactly the single model."""
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+from conftest import TINY
+from torch import nn
+
+from sb3_mi import MIAgent
+from sb3_mi.dynamics.ensemble import StackedLinear, stacked_mlp
+from sb3_mi.dynamics.transition import mlp
+
+REFERENCE = Path(__file__).parent / "data" / "k1_reference.json"
+
+
+def digest(tensor: th.Tensor) -> str:
+    return hashlib.sha256(tensor.detach().cpu().contiguous().numpy().tobytes()).hexdigest()[:16]
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "InvertedPendulum-v5"])
+def test_one_member_reproduces_the_single_model_bit_for_bit(env_id):
+    """n_models=1 trains exactly the parameters the single-model code (sb3-mi 0.2.0) trained with the same seed."""
+    reference = json.loads(REFERENCE.read_text())
+    if reference["torch"] != th.__version__:
+        pytest.skip(f"reference written with torch {reference['torch']}; bitwise results differ across versions")
+    agent = MIAgent("MlpPolicy", env_id, seed=3, n_models=1, **TINY)
+    agent.learn(400)
+    params = agent.get_parameters()
+    digests = {
+        f"{name}/{key}": digest(tensor)
+        for name, state in params.items()
+        if "optimizer" not in name
+        for key, tensor in state.items()
+        if key != "member_error"
+    }
+    assert digests == reference[env_id]
+
+
+def copy_member(stacked: nn.Sequential, single: nn.Sequential, k: int) -> None:
+    """Give ``single`` (an ``mlp``) the weights and spectral-norm vectors of member ``k`` of ``stacked``."""
+    with th.no_grad():
+        for one, many in zip(single, stacked, strict=True):
+            if not isinstance(many, StackedLinear):
+                continue
+            one.bias.copy_(many.bias[k])
+            if hasattr(many, "parametrizations"):
+                one.parametrizations.weight.original.copy_(many.parametrizations.weight.original[k])
+                one.parametrizations.weight[0]._u.copy_(many.parametrizations.weight[0]._u[k])
+                one.parametrizations.weight[0]._v.copy_(many.parametrizations.weight[0]._v[k])
+            else:
+                one.weight.copy_(many.weight[k])
+
+
+@pytest.mark.parametrize("spectral_norm", [True, False])
+def test_batched_forward_equals_separate_forwards(spectral_norm):
+    """One forward of K stacked members equals K forwards of single networks with the same weights, training steps too."""
+    th.manual_seed(0)
+    stacked = stacked_mlp(3, 5, 4, [16, 16], nn.ReLU, spectral_norm)
+    singles = [mlp(5, 4, [16, 16], nn.ReLU, spectral_norm) for _ in range(3)]
+    for k, single in enumerate(singles):
+        copy_member(stacked, single, k)
+    x = th.randn(3, 20, 5)
+    for _ in range(3):  # training mode: each forward takes a power-iteration step per member
+        out = stacked(x)
+        for k, single in enumerate(singles):
+            th.testing.assert_close(out[k], single(x[k]), rtol=1e-6, atol=1e-6)
+    shared = stacked(x[0])  # (batch, in): the same inputs for every member
+    th.testing.assert_close(shared[2], singles[2](x[0]), rtol=1e-6, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def ensemble_agent():
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, n_models=3, **TINY)
+    return agent.learn(400)
+
+
+def test_members_are_trained_apart(ensemble_agent):
+    """Independent initialisations and draws: the members differ after training, and the dream logs their spread."""
+    weight = ensemble_agent.transition.net[-1].weight
+    assert weight.shape[0] == 3
+    assert not th.allclose(weight[0], weight[1]) and not th.allclose(weight[1], weight[2])
+    data = ensemble_agent.real_data.last(1)[0]
+    errors = ensemble_agent.transition.l2_loss(data.obs, data.actions, data.next_obs)
+    assert errors.shape == (3,) and len(set(errors.tolist())) == 3
+    assert (ensemble_agent.transition.member_error > 0).all()  # ranked on the newest collection before its fit
+
+
+def spread_members(agent: MIAgent) -> None:
+    """Make member k predict s' = s + 0.1 k (in obs-std units): which member stepped a state is then readable."""
+    transition = agent.transition
+    with th.no_grad():
+        transition.net[-1].weight[:, : transition.obs_dim] = 0.0
+        for k in range(transition.n_models):
+            transition.net[-1].bias[k, : transition.obs_dim] = 0.1 * k
+
+
+@pytest.mark.parametrize("dream_member", ["random", "mean", "elite"])
+def test_dream_member(dream_member):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, n_models=3, dream_member=dream_member, n_elites=2, **TINY)
+    agent.learn(200)
+    spread_members(agent)
+    agent.transition.member_error.copy_(th.tensor([0.3, 0.1, 0.2]))  # the elites: members 1 and 2
+    agent.dynamics.state_clip = None
+    agent.dynamics.pop_disagreement()  # forget the training's dream steps
+    states = agent.real_data.all_obs()[:300].double()
+    next_obs, _, _, _ = agent.dynamics.step(states, th.zeros(len(states), 1), np.random.default_rng(0))
+    shift = ((next_obs - states) / agent.transition.obs_normalizer.std)[:, 2]  # thdot: bounded by +-8, far from here
+    inside = states[:, 2].abs() < 7.0
+    members = th.round(shift[inside] / 0.1)
+    if dream_member == "random":
+        assert set(members.tolist()) == {0.0, 1.0, 2.0}
+    elif dream_member == "elite":
+        assert set(members.tolist()) == {1.0, 2.0}
+    else:
+        th.testing.assert_close(shift[inside], th.full_like(shift[inside], 0.1), rtol=1e-4, atol=1e-4)
+    assert agent.dynamics.pop_disagreement() == pytest.approx(0.1, rel=1e-3)  # the std across members of 0, 0.1, 0.2
+
+
+def test_disagreement_penalty_and_truncation():
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, n_models=3, disagreement_penalty=0.5, **TINY)
+    agent.learn(200)
+    states = agent.real_data.all_obs()[:50].double()
+    actions = th.zeros(len(states), 1)
+    members = agent.transition.member_means(states, actions)
+    disagreement = agent.dynamics.disagreement(members)
+    agent.dynamics.dream_member = "mean"
+    next_obs, rewards, _, cut = agent.dynamics.step(states, actions)
+    plain = agent.dynamics.reward_fn(states, actions, next_obs).float()
+    th.testing.assert_close(rewards, plain - 0.5 * disagreement.float())
+    assert not cut.any()
+    agent.dynamics.disagreement_truncate = float(disagreement.median())
+    _, _, terminated, cut = agent.dynamics.step(states, actions)
+    assert th.equal(cut, (disagreement > disagreement.median()) & ~terminated)
+
+
+def test_policy_validation_stops_when_most_members_disagree():
+    """A hand-built case: the policy's return rises in one member of three only, so the epoch's TRPO iterations stop."""
+    agent = MIAgent(
+        "MlpPolicy", "Pendulum-v1", seed=0, n_models=3, policy_validation=True, validation_freq=1, **{**TINY, "n_policy": 4}
+    )
+    agent.learn(200)
+    validation = agent.validation
+    validation.begin(agent.policy)
+    stops = validation.n_stops
+    validation.last = th.tensor([-1e9, 1e9, 1e9], dtype=th.float64)  # beaten on member 0 only
+    assert validation.stops(agent.policy, 1) and validation.n_stops == stops + 1
+    assert validation.last_improved == pytest.approx(1 / 3)
+    validation.last = validation.last - 1e9  # beaten everywhere: go on
+    assert not validation.stops(agent.policy, 1)
+    # in learn: a stop after the first TRPO iteration of each epoch leaves 1 of the n_policy = 4 a generation
+    validation.stops = lambda policy, iteration: iteration >= 1
+    updates = agent.trpo._n_updates
+    agent.learn(400, reset_num_timesteps=False)  # two generations
+    assert agent.trpo._n_updates - updates == 2
+
+
+def test_ensemble_save_load_gives_identical_dream_steps(ensemble_agent, tmp_path):
+    ensemble_agent.save(tmp_path / "mi")
+    loaded = MIAgent.load(tmp_path / "mi")
+    states = ensemble_agent.real_data.all_obs()[:20].double()
+    actions = th.rand(20, 1)
+    assert loaded.transition.n_models == 3
+    th.testing.assert_close(
+        loaded.transition.member_means(states, actions), ensemble_agent.transition.member_means(states, actions)
+    )
+    th.testing.assert_close(loaded.transition.member_error, ensemble_agent.transition.member_error)
+    ensemble_agent.save_replay_buffer(tmp_path / "real")
+    loaded.load_replay_buffer(tmp_path / "real")
+    steps = [agent.dynamics.step(states, actions, np.random.default_rng(5)) for agent in (ensemble_agent, loaded)]
+    for expected, got in zip(*steps, strict=True):
+        assert th.equal(expected, got)
+
+
+def test_same_seed_same_ensemble():
+    params = []
+    for _ in range(2):
+        agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=4, n_models=2, **TINY).learn(200)
+        params.append({k: v.clone() for k, v in agent.transition.state_dict().items()})
+    assert all(th.equal(params[0][k], params[1][k]) for k in params[0])
+
+
+def test_l2_ensemble_and_any_sb3_algorithm_in_its_dream():
+    from stable_baselines3 import PPO
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, n_models=2, model_loss="l2", **TINY).learn(400)
+    assert not th.allclose(agent.transition.net[0].weight[0], agent.transition.net[0].weight[1])
+    env = agent.make_dream_env()
+    PPO("MlpPolicy", env, n_steps=64, batch_size=32, n_epochs=1, seed=0).learn(128)
+
+
+def test_zoo_settings_take_the_ensemble_keys():
+    agent = MIAgent.from_zoo("Pendulum-v1", seed=0, n_models=3, dream_member="elite", n_elites=2, policy_validation=True)
+    assert agent.transition.n_models == 3 and agent.dynamics.n_elites == 2 and agent.validation is not None
+    with pytest.raises(ValueError, match="n_elites"):
+        MIAgent("MlpPolicy", "Pendulum-v1", n_models=2, n_elites=3)
+    with pytest.raises(ValueError, match="dream_member"):
+        MIAgent("MlpPolicy", "Pendulum-v1", n_models=2, dream_member="best")
