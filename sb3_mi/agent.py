@@ -97,6 +97,8 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
         nothing by driving the model away from its data (see :class:`DreamDynamics`)
     :param n_models: K, the members of an ensemble transition (not in the paper; ME-TRPO, MBPO): each trained by the
         model-imitation update on its own data draws and rollouts, all stepped in one batched forward. 1: the paper's model
+    :param shared_critic: With K > 1, one critic for all members (it tells real data from the members' mixture); False:
+        one critic per member, stacked as the members are
     :param dream_member: How the dream uses the members (K > 1): "random" (a member per env per step), "mean", "elite"
     :param n_elites: With ``dream_member="elite"``, the members (lowest l2 error on each new real collection, before
         they are fitted on it) drawn from; None: all
@@ -176,6 +178,7 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
         clip_truncates: bool = False,
         clip_terminates: bool = False,
         n_models: int = 1,
+        shared_critic: bool = True,
         dream_member: str = "random",
         n_elites: int | None = None,
         disagreement_penalty: float = 0.0,
@@ -234,7 +237,7 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
         self.critic_kwargs = critic_kwargs or {}
         self.state_clip, self.clip_truncates, self.buffer_size = state_clip, clip_truncates, buffer_size
         self.clip_terminates, self.max_rollbacks = clip_terminates, max_rollbacks
-        self.n_models, self.dream_member, self.n_elites = n_models, dream_member, n_elites
+        self.n_models, self.shared_critic, self.dream_member, self.n_elites = n_models, shared_critic, dream_member, n_elites
         self.disagreement_penalty, self.disagreement_truncate = disagreement_penalty, disagreement_truncate
         self.policy_validation, self.validation_freq, self.validation_ratio = (
             policy_validation,
@@ -273,7 +276,8 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
             self.observation_space, self.action_space, **self.transition_kwargs, n_models=self.n_models
         ).to(self.device)
         self.transition.eval()
-        self.critic = Critic(self.transition, **self.critic_kwargs).to(self.device)
+        n_critics = 0 if self.shared_critic or self.n_models == 1 else self.n_models
+        self.critic = Critic(self.transition, **self.critic_kwargs, n_members=n_critics).to(self.device)
         reward_fn, termination_fn, self.learned_fns = resolve_env_fns(
             self.env_id, self.reward_fn, self.termination_fn, self.transition
         )

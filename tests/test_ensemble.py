@@ -199,3 +199,23 @@ def test_zoo_settings_take_the_ensemble_keys():
         MIAgent("MlpPolicy", "Pendulum-v1", n_models=2, n_elites=3)
     with pytest.raises(ValueError, match="dream_member"):
         MIAgent("MlpPolicy", "Pendulum-v1", n_models=2, dream_member="best")
+
+
+def test_hinge_loss_per_member_counts_only_the_rows_that_exist():
+    from sb3_mi.dynamics.critic import hinge_loss, wasserstein_estimate
+
+    f_real = th.tensor([[0.5, 2.0, 100.0], [-1.0, 0.0, 3.0]])
+    f_fake = th.tensor([[-2.0, 0.0], [1.0, -5.0]])
+    real_mask = th.tensor([[True, True, False], [True, True, True]])  # member 0 has two real rows
+    # member 0: mean(relu(1 - [0.5, 2])) = 0.25, mean(relu(1 + [-2, 0])) = 0.5; member 1: (2 + 1 + 0) / 3, (2 + 0) / 2
+    th.testing.assert_close(hinge_loss(f_real, f_fake, 1.0, real_mask, None), th.tensor([0.75, 2.0]))
+    th.testing.assert_close(wasserstein_estimate(f_real, f_fake, real_mask, None), th.tensor([1.25 + 1.0, 2 / 3 + 2.0]))
+
+
+def test_one_critic_per_member():
+    agent = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=0, n_models=3, shared_critic=False, **TINY).learn(400)
+    assert agent.critic.net[0].weight.shape[0] == 3
+    assert not th.allclose(agent.critic.net[0].weight[0], agent.critic.net[0].weight[1])
+    stats = agent.imitation.update(agent.real_data, agent.queued_policies())
+    assert all(np.isfinite(value) for value in stats.values()) and stats["gradient_penalty"] > 0
+    assert agent.model_rollback.total == 0

@@ -84,8 +84,9 @@ class ModelImitation(nn.Module):
     The transition learner of Model Imitation. Holds the optimizers of the transition and the critic and a value
     network for the transition's PPO (state (s, a, k/horizon) of the transition MDP). The members of an ensemble
     transition (K = ``transition.n_models``) are trained side by side, each on its own draw of real segments and its own
-    synthetic rollouts and by its own loss; the critic and the value net are shared: the critic tells real from the
-    members' rollouts (the mixture of the members), the value net averages over the members' MDPs.
+    synthetic rollouts and by its own loss. The value net is shared (it averages over the members' MDPs); the critic is
+    shared (it tells real data from the mixture of the members' rollouts) or, built with ``n_members=K``, one per member
+    (critic k judges member k's rollouts against member k's real segments).
 
     :param transition: The Gaussian transition model (the generator)
     :param critic: The WGAN critic
@@ -185,30 +186,56 @@ class ModelImitation(nn.Module):
                 )
         return Segments.cat(real), Segments.cat(fake) if fake else None
 
-    def critic_step(self, real: th.Tensor, fake: th.Tensor) -> dict[str, float]:
+    def critic_step(
+        self, real: th.Tensor, fake: th.Tensor, real_mask: th.Tensor | None = None, fake_mask: th.Tensor | None = None
+    ) -> dict[str, float]:
         """
         One Adam step of the critic on Eq. (hinge-wgan-kai) plus lambda times the gradient penalty.
 
-        :param real: Features of real triples
+        :param real: Features of real triples, (n, d); for one critic per member (K, n, d), member k's in row k
         :param fake: Features of synthetic triples
-        :return: Statistics to log
+        :param real_mask: Per member, the real rows that exist, (K, n) (None: all)
+        :param fake_mask: Per member, the synthetic rows that exist
+        :return: Statistics to log (means over the members)
         """
         f_real, f_fake = self.critic(real), self.critic(fake)
-        hinge = hinge_loss(f_real, f_fake, self.delta)
-        n_pairs = min(len(real), len(fake))
-        pairs_real = real[th.randperm(len(real), device=real.device)[:n_pairs]]
-        pairs_fake = fake[th.randperm(len(fake), device=fake.device)[:n_pairs]]
-        penalty = gradient_penalty(self.critic, pairs_real, pairs_fake)
-        loss = hinge + self.lambda_gp * penalty
+        hinge = hinge_loss(f_real, f_fake, self.delta, real_mask, fake_mask)
+        penalty = gradient_penalty(self.critic, *self._pairs(real, fake, real_mask, fake_mask))
+        loss = (hinge + self.lambda_gp * penalty).sum()
         self.critic_optimizer.zero_grad()
         loss.backward()
         self.critic_optimizer.step()
         return {
-            "critic_loss": loss.item(),
-            "hinge_loss": hinge.item(),
-            "gradient_penalty": penalty.item(),
-            "w1_estimate": wasserstein_estimate(f_real, f_fake).item(),
+            "critic_loss": loss.item() / max(1, self.critic.n_members),
+            "hinge_loss": hinge.mean().item(),
+            "gradient_penalty": penalty.mean().item(),
+            "w1_estimate": wasserstein_estimate(f_real, f_fake, real_mask, fake_mask).mean().item(),
         }
+
+    @staticmethod
+    def _pairs(
+        real: th.Tensor, fake: th.Tensor, real_mask: th.Tensor | None, fake_mask: th.Tensor | None
+    ) -> tuple[th.Tensor, th.Tensor, None, th.Tensor | None]:
+        """
+        :return: Real and synthetic features paired at random for the gradient penalty (per member for (K, n, d)), and
+            the mask of the pairs that exist (the arguments of ``gradient_penalty`` after the critic)
+        """
+        if real.dim() == 2:
+            n_pairs = min(len(real), len(fake))
+            pairs_real = real[th.randperm(len(real), device=real.device)[:n_pairs]]
+            pairs_fake = fake[th.randperm(len(fake), device=fake.device)[:n_pairs]]
+            return pairs_real, pairs_fake, None, None
+        members = th.arange(real.shape[0], device=real.device)[:, None]
+        n_pairs = min(real.shape[1], fake.shape[1])
+        shuffled, counts = [], []
+        for features, mask in ((real, real_mask), (fake, fake_mask)):
+            keys = th.rand(features.shape[:2], device=features.device)
+            if mask is not None:  # the rows that exist first, in random order
+                keys = keys + (~mask).to(keys.dtype)
+            shuffled.append(features[members, th.argsort(keys, dim=1)[:, :n_pairs]])
+            counts.append(mask.sum(dim=1) if mask is not None else th.full((len(features),), features.shape[1]))
+        pair_mask = th.arange(n_pairs, device=real.device)[None, :] < th.minimum(*counts)[:, None]
+        return shuffled[0], shuffled[1], None, pair_mask
 
     def advantages(self, fake: Segments) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """
@@ -222,8 +249,10 @@ class ModelImitation(nn.Module):
         valid = fake.valid.flatten(0, 1)
         values = self.values(fake)  # the value net is not touched by the transition's steps: one forward serves both uses
         with th.no_grad():
-            rewards = self.critic(Critic.features(self.transition, fake.obs, fake.actions, fake.next_obs).flatten(0, 2))
-            rewards = rewards.view(valid.shape)
+            features = Critic.features(self.transition, fake.obs, fake.actions, fake.next_obs)
+            # one critic: every member's rows at once; one per member: member k's rows to critic k
+            rewards = self.critic(features.flatten(1, 2) if self.critic.n_members else features.flatten(0, 2))
+            rewards = rewards.reshape(valid.shape)
             advantages_all = gae(rewards, values.detach(), valid, self.gamma, self.gae_lambda)
             returns = (advantages_all + values.detach())[valid]
             if self.normalize_advantage:
@@ -345,10 +374,16 @@ class ModelImitation(nn.Module):
         """
         real, fake = self.sample(data, policies)
         stats: dict[str, float] = {}
-        if fake is not None:
+        if fake is not None and self.critic.n_members:  # each member's critic on that member's rows
+            real_rows, real_valid = real.member_rows("obs", "actions", "next_obs")
+            fake_rows, fake_valid = fake.member_rows("obs", "actions", "next_obs")
+            real_features, fake_features = (Critic.features(self.transition, *rows) for rows in (real_rows, fake_rows))
+            stats.update(self.critic_step(real_features, fake_features, real_valid, fake_valid))
+        elif fake is not None:
             real_features = Critic.features(self.transition, *real.rows("obs", "actions", "next_obs"))
             fake_features = Critic.features(self.transition, *fake.rows("obs", "actions", "next_obs"))
             stats.update(self.critic_step(real_features, fake_features))
+        if fake is not None:
             stats["synthetic_steps"] = float(fake.valid.sum().item())
         if self.l2_data == "all":
             n_real = int(real.valid.sum()) // self.transition.n_models
