@@ -103,7 +103,11 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
     :param n_elites: With ``dream_member="elite"``, the members (lowest l2 error on each new real collection, before
         they are fitted on it) drawn from; None: all
     :param disagreement_penalty: MOPO's lambda: dream rewards minus lambda times the members' disagreement (0: off)
-    :param disagreement_truncate: End a dream episode where the members' disagreement passes this (None: off)
+    :param disagreement_truncate: End a dream episode where the members' disagreement passes this many times their mean
+        disagreement on the real data (measured after each model update, ``dream/disagreement_on_data``; None: off)
+    :param disagreement_halt: A dream step whose members' disagreement passes this many times their mean disagreement on
+        the real data ends the episode as a termination with the pessimistic reward of ``clip_terminates`` (MOReL's
+        unknown-state detector; None: off)
     :param policy_validation: ME-TRPO's stop (K > 1): every ``validation_freq`` TRPO iterations the deterministic policy's
         return in each member, from ``n_dream_envs`` fixed real start states, is compared with the last check; if it
         improved on fewer than ``validation_ratio`` of the members, the epoch's remaining TRPO iterations are skipped
@@ -183,6 +187,7 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
         n_elites: int | None = None,
         disagreement_penalty: float = 0.0,
         disagreement_truncate: float | None = None,
+        disagreement_halt: float | None = None,
         policy_validation: bool = False,
         validation_freq: int = 5,
         validation_ratio: float = 0.7,
@@ -239,6 +244,7 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
         self.clip_terminates, self.max_rollbacks = clip_terminates, max_rollbacks
         self.n_models, self.shared_critic, self.dream_member, self.n_elites = n_models, shared_critic, dream_member, n_elites
         self.disagreement_penalty, self.disagreement_truncate = disagreement_penalty, disagreement_truncate
+        self.disagreement_halt = disagreement_halt
         self.policy_validation, self.validation_freq, self.validation_ratio = (
             policy_validation,
             validation_freq,
@@ -317,6 +323,8 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
             self.n_elites,
             self.disagreement_penalty,
             self.disagreement_truncate,
+            self.disagreement_halt,
+            box_halts=self.clip_terminates,
         )
         self.dream_env = DreamVecEnv(
             self.dynamics, self.n_dream_envs, self.observation_space, self.action_space, self.dream_horizon, self.seed
@@ -358,8 +366,8 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
         self.timings = {"real_collection": 0.0, "model_imitation": 0.0}
 
     def _halt_reward(self) -> Callable[[], float] | None:
-        """:return: With ``clip_terminates``, the reward of a dream step that leaves the real data's box; else None"""
-        if not self.clip_terminates:
+        """:return: With ``clip_terminates`` or ``disagreement_halt``, the reward of a halted dream step; else None"""
+        if not self.clip_terminates and self.disagreement_halt is None:
             return None
         return pessimistic_halt_reward(self.real_data.worst_reward, self.trpo_kwargs["gamma"], self.dream_horizon)
 
@@ -372,6 +380,9 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
         """Start fresh dream episodes from real states, so the policy's next rollouts come from the current model."""
         self.trpo._last_obs = self.dream_env.reset()
         self.trpo._last_episode_starts = np.ones(self.dream_env.num_envs, dtype=bool)
+        if self.n_models > 1:  # the unit of the disagreement thresholds, for the model just updated
+            obs, actions, _ = self.real_data.sample_transitions(min(2000, len(self.real_data)))
+            self.logger.record("dream/disagreement_on_data", self.dynamics.measure_disagreement(obs, actions))
         if self.validation is not None:
             self.validation.begin(self.policy)
 

@@ -40,18 +40,22 @@ class DreamDynamics:
     :param clip_truncates: A dream episode whose state had to be clipped ends there, truncated (the policy's value
         bootstraps from the clipped state): a model that has run away from the data stops feeding the policy returns
         it never saw in the real env. False: the episode goes on from the clipped state
-    :param halt_reward: If given, a dream step that leaves the box of the real data (beyond the ``state_clip`` margin;
-        the observation space's own bounds do not count) ends the episode as a termination, and its reward is
-        ``halt_reward()`` instead of the reward function's: a pessimistic value of a state the model knows nothing
-        about (see :func:`pessimistic_halt_reward`), so the policy gains nothing by driving the model off its data
+    :param halt_reward: If given (and ``box_halts``), a dream step that leaves the box of the real data (beyond the
+        ``state_clip`` margin; the observation space's own bounds do not count) ends the episode as a termination, and
+        its reward is ``halt_reward()`` instead of the reward function's: a pessimistic value of a state the model knows
+        nothing about (see :func:`pessimistic_halt_reward`), so the policy gains nothing by driving the model off its data
     :param dream_member: How a step uses the members of an ensemble transition (K > 1): ``"random"``, a member drawn
         per env per step (ME-TRPO, MBPO); ``"mean"``, the members' mean; ``"elite"``, a member drawn from the
         ``n_elites`` with the lowest held-out l2 error (MBPO)
     :param n_elites: Members drawn from with ``dream_member="elite"``
     :param disagreement_penalty: lambda of MOPO (Yu et al., 2020): the reward of a step is lowered by lambda times the
         members' disagreement about its next state (see ``disagreement``); 0: off
-    :param disagreement_truncate: A dream episode whose step the members disagree about by more than this ends there,
-        truncated; None: off
+    :param disagreement_truncate: A dream episode whose step the members disagree about by more than this many times
+        ``data_disagreement`` ends there, truncated; None: off
+    :param disagreement_halt: With ``halt_reward``, a step the members disagree about by more than this many times
+        ``data_disagreement`` ends the episode as a termination with the halt reward (MOReL's unknown state-action
+        detector, Kidambi et al. 2020, whose threshold is also set from the disagreement on the data); None: off
+    :param box_halts: With ``halt_reward``, leaving the data's box halts (False: only the disagreement does)
     """
 
     def __init__(
@@ -71,10 +75,14 @@ class DreamDynamics:
         n_elites: int | None = None,
         disagreement_penalty: float = 0.0,
         disagreement_truncate: float | None = None,
+        disagreement_halt: float | None = None,
+        box_halts: bool = True,
     ) -> None:
         self.transition, self.start_states = transition, start_states
         self.dream_member, self.n_elites = dream_member, n_elites or transition.n_models
         self.disagreement_penalty, self.disagreement_truncate = disagreement_penalty, disagreement_truncate
+        self.disagreement_halt, self.box_halts = disagreement_halt, box_halts
+        self.data_disagreement = 1.0  # the members' mean disagreement on real transitions (see ``measure_disagreement``)
         self.disagreement_sum, self.n_steps = 0.0, 0  # for the mean disagreement since the last ``pop_disagreement``
         self.clip_truncates, self.halt_reward = clip_truncates, halt_reward
         self.initial_states, self.initial_fraction = initial_states, initial_fraction
@@ -120,13 +128,8 @@ class DreamDynamics:
         return self._bounds
 
     def disagreement(self, members: th.Tensor) -> th.Tensor:
-        """
-        :param members: Every member's next states, (K, batch, obs_dim)
-        :return: The members' disagreement about each next state: the std across members, in units of the real states'
-            std, averaged over the state dims, (batch,)
-        """
-        std = self.transition.obs_normalizer.std.to(members.dtype)
-        return (members.std(dim=0) / std).mean(dim=-1)
+        """:return: The members' disagreement about each next state, (batch,) (see :func:`member_disagreement`)"""
+        return member_disagreement(self.transition, members)
 
     def choose_member(self, members: th.Tensor, rng: np.random.Generator) -> th.Tensor:
         """:return: The next states that ``dream_member`` makes of every member's, (K, batch, obs_dim) -> (batch, obs_dim)"""
@@ -135,6 +138,19 @@ class DreamDynamics:
         pool = self.transition.elites(self.n_elites) if self.dream_member == "elite" else th.arange(len(members))
         drawn = pool[th.as_tensor(rng.integers(len(pool), size=members.shape[1]))]
         return members[drawn, th.arange(members.shape[1])]
+
+    @th.no_grad()
+    def measure_disagreement(self, obs: th.Tensor, actions: th.Tensor) -> float:
+        """
+        Set ``data_disagreement``, the unit of ``disagreement_truncate`` and ``disagreement_halt``: the members' mean
+        disagreement on real transitions (call it after each model update).
+
+        :param obs: Real states
+        :param actions: Their real actions
+        :return: The new ``data_disagreement``
+        """
+        self.data_disagreement = float(self.disagreement(self.transition.member_means(obs, actions)).mean())
+        return self.data_disagreement
 
     def pop_disagreement(self) -> float | None:
         """:return: The mean disagreement of the dream steps since the last call (None for a single model or no step)"""
@@ -174,10 +190,14 @@ class DreamDynamics:
         next_obs = clipped
         rewards = self.reward_fn(obs, actions, next_obs).reshape(-1).float()
         terminated = self.termination_fn(obs, actions, next_obs).reshape(-1).bool()
-        if self.halt_reward is not None and self.state_clip is not None:
+        halted = th.zeros_like(terminated)
+        if self.halt_reward is not None and self.box_halts and self.state_clip is not None:
             assert self._data_bounded is not None
             below, above = dims_clipped & (clipped == low), dims_clipped & (clipped == high)
             halted = ((below & self._data_bounded[0]) | (above & self._data_bounded[1])).any(dim=-1)
+        if self.halt_reward is not None and disagreement is not None and self.disagreement_halt is not None:
+            halted = halted | (disagreement > self.disagreement_halt * self.data_disagreement)  # MOReL's detector
+        if self.halt_reward is not None:
             self.n_halted += int(halted.sum())
             rewards = th.where(halted, th.as_tensor(self.halt_reward(), dtype=rewards.dtype), rewards)
             terminated = terminated | halted
@@ -185,8 +205,19 @@ class DreamDynamics:
         if disagreement is not None:
             rewards = rewards - self.disagreement_penalty * disagreement.float()
             if self.disagreement_truncate is not None:
-                cut = cut | ((disagreement > self.disagreement_truncate) & ~terminated)
+                cut = cut | ((disagreement > self.disagreement_truncate * self.data_disagreement) & ~terminated)
         return next_obs, rewards, terminated, cut
+
+
+def member_disagreement(transition: GaussianTransition, members: th.Tensor) -> th.Tensor:
+    """
+    :param transition: An ensemble transition
+    :param members: Every member's next states, (K, batch, obs_dim)
+    :return: The members' disagreement about each next state: the std across members, in units of the real states' std,
+        averaged over the state dims, (batch,)
+    """
+    std = transition.obs_normalizer.std.to(members.dtype)
+    return (members.std(dim=0) / std).mean(dim=-1)
 
 
 def pessimistic_halt_reward(worst_reward: Callable[[], float], gamma: float, horizon: int) -> Callable[[], float]:

@@ -63,6 +63,8 @@ def validate_ensemble_settings(agent: Any) -> None:
         raise ValueError(f"disagreement_penalty must be >= 0 (0: off), got {agent.disagreement_penalty}")
     if agent.disagreement_truncate is not None and agent.disagreement_truncate <= 0:
         raise ValueError(f"disagreement_truncate must be > 0 or None (off), got {agent.disagreement_truncate}")
+    if agent.disagreement_halt is not None and agent.disagreement_halt <= 0:
+        raise ValueError(f"disagreement_halt must be > 0 or None (off), got {agent.disagreement_halt}")
     if not isinstance(agent.validation_freq, int) or agent.validation_freq < 1:
         raise ValueError(f"validation_freq must be an integer >= 1, got {agent.validation_freq!r}")
     if not 0.0 <= agent.validation_ratio <= 1.0:

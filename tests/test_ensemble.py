@@ -132,6 +132,9 @@ def test_disagreement_penalty_and_truncation():
     plain = agent.dynamics.reward_fn(states, actions, next_obs).float()
     th.testing.assert_close(rewards, plain - 0.5 * disagreement.float())
     assert not cut.any()
+    # the threshold's unit: the members' mean disagreement on real transitions, measured after each model update
+    assert agent.dynamics.measure_disagreement(states, actions) == pytest.approx(float(disagreement.mean()))
+    agent.dynamics.data_disagreement = 1.0  # thresholds in absolute units here
     agent.dynamics.disagreement_truncate = float(disagreement.median())
     _, _, terminated, cut = agent.dynamics.step(states, actions)
     assert th.equal(cut, (disagreement > disagreement.median()) & ~terminated)
@@ -219,3 +222,24 @@ def test_one_critic_per_member():
     stats = agent.imitation.update(agent.real_data, agent.queued_policies())
     assert all(np.isfinite(value) for value in stats.values()) and stats["gradient_penalty"] > 0
     assert agent.model_rollback.total == 0
+
+
+def test_disagreement_halts_with_the_pessimistic_reward():
+    """MOReL's detector: a step the members disagree about past the threshold ends as a termination, halt reward."""
+    agent = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=0, n_models=3, dream_member="mean", **TINY)
+    agent.learn(200)
+    states = agent.real_data.all_obs()[:50].double()
+    actions = th.zeros(len(states), 1)
+    disagreement = agent.dynamics.disagreement(agent.transition.member_means(states, actions))
+    threshold = float(disagreement.median())
+    loaded_threshold = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=0, n_models=3, dream_member="mean",
+                               disagreement_halt=threshold, **TINY)  # fmt: skip
+    loaded_threshold.set_parameters(agent.get_parameters())
+    loaded_threshold.real_data = agent.real_data
+    dynamics = loaded_threshold.dynamics
+    dynamics.start_states, dynamics.halt_reward = agent.real_data.all_obs, lambda: -7.0
+    dynamics.data_disagreement = 1.0  # thresholds in absolute units here
+    _, rewards, terminated, _ = dynamics.step(states, actions)
+    over = disagreement > threshold
+    assert over.any() and terminated[over].all() and (rewards[over] == -7.0).all()
+    assert dynamics.n_halted == int(over.sum())
