@@ -243,3 +243,19 @@ def test_disagreement_halts_with_the_pessimistic_reward():
     over = disagreement > threshold
     assert over.any() and terminated[over].all() and (rewards[over] == -7.0).all()
     assert dynamics.n_halted == int(over.sum())
+
+
+@pytest.mark.parametrize("model_loss", ["wgan", "l2"])
+def test_members_with_ragged_rows(model_loss):
+    """InvertedPendulum's terminations and l2_data='queue' give each member a different number of rows: padded, masked."""
+    agent = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=1, n_models=3, l2_data="queue", model_loss=model_loss, **TINY)
+    agent.learn(400)
+    real, _ = agent.imitation.sample(agent.real_data, agent.queued_policies())
+    (obs,), mask = real.member_rows("obs")
+    counts = real.valid.flatten(1).sum(1)
+    assert mask is not None and len(set(counts.tolist())) > 1  # short segments at episode ends: ragged
+    assert th.equal(mask.sum(1), counts) and obs.shape[1] == int(counts.max())
+    for k in range(3):  # each member's own rows first, in order, the padding after
+        assert th.equal(obs[k, : counts[k]], real.obs[k][real.valid[k]])
+    stats = agent.imitation.update(agent.real_data, agent.queued_policies())
+    assert all(np.isfinite(value) for value in stats.values()) and agent.model_rollback.total == 0
