@@ -78,7 +78,7 @@ class MIPersistence(BaseAlgorithm):
         return [
             *super()._excluded_save_params(),
             "trpo", "dream_env", "dynamics", "imitation", "real_data", "transition", "critic", "learned_fns",
-            "_queue_modules", "timings", "model_rollback",
+            "_queue_modules", "timings", "model_rollback", "validation",
         ]  # fmt: skip
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -4,6 +4,7 @@ import hashlib
 import json
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -159,6 +160,14 @@ def test_policy_validation_stops_when_most_members_disagree():
     updates = agent.trpo._n_updates
     agent.learn(400, reset_num_timesteps=False)  # two generations
     assert agent.trpo._n_updates - updates == 2
+
+
+def test_policy_validation_survives_save_and_load(tmp_path):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, n_models=2, policy_validation=True, **TINY).learn(200)
+    agent.save(tmp_path / "mi")
+    loaded = MIAgent.load(tmp_path / "mi", env=gym.make("Pendulum-v1"))
+    assert loaded.validation is not None and loaded.validation is not agent.validation
+    loaded.learn(200, reset_num_timesteps=False)
 
 
 def test_ensemble_save_load_gives_identical_dream_steps(ensemble_agent, tmp_path):
