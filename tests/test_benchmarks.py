@@ -85,6 +85,16 @@ def test_gradient_noise(tmp_path):
     assert -1 <= row["ppo_cosine_between_batches"] <= 1 and row["l2_cosine_between_batches"] > 0.5  # l2: a steady pull
 
 
+def test_disagreement(tmp_path):
+    out, png = tmp_path / "disagreement.jsonl", tmp_path / "disagreement.png"
+    run("disagreement.py", "--checkpoint", str(tiny_checkpoint(tmp_path)), "--env", "InvertedPendulum-v5",
+        "--n-models", "3", "--fit-steps", "20", "--out", str(out), "--plot", str(png), cwd=tmp_path)  # fmt: skip
+    row = json.loads(out.read_text())
+    per_step = row["per_step"]
+    assert row["episode_length"] == len(per_step["disagreement"]) == len(per_step["model_error"]) > 0
+    assert all(d > 0 for d in per_step["disagreement"]) and row["disagreement_on_data"]["0.99"] > 0 and png.is_file()
+
+
 def test_robustness(tmp_path):
     out = tmp_path / "robustness.jsonl"
     stdout = run("robustness.py", "--envs", "Pendulum-v1", "--tiny", "--timesteps", "400", "--out", str(out), cwd=tmp_path)
