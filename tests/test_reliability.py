@@ -171,3 +171,11 @@ def test_constant_and_rarely_moving_dims_train_with_finite_statistics(tiny):
     assert all(np.isfinite(value) for key, value in stats.items() if key.startswith("mi/"))
     for module in (agent.transition, agent.critic, agent.policy):
         assert all(th.isfinite(p).all() for p in module.parameters())
+    # the constant dim is predicted constant, without noise: the dream never drifts along it, so it is never clipped
+    assert agent.transition.obs_normalizer.varying.tolist() == [1.0, 1.0, 1.0, 0.0, 1.0]
+    assert int(agent.dynamics.n_clipped_dims[3]) == 0 and agent.trpo.num_timesteps > 0
+    states = agent.real_data.all_obs()[:64]
+    actions = th.rand(64, 1) * 4 - 2
+    assert (agent.transition.predict_mean(states, actions)[:, 3] == 3.0).all()
+    next_obs, deltas = agent.transition.sample(states[None], actions[None])
+    assert (next_obs[..., 3] == 3.0).all() and (deltas[..., 3] == 0.0).all()

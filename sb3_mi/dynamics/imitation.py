@@ -336,7 +336,7 @@ class ModelImitation(nn.Module):
         old_log_prob = None
         for _ in range(self.n_ppo_epochs):
             mean, log_std = self.transition(both_obs, both_actions)
-            log_prob = gaussian_log_prob(mean[:, :n_fake], log_std[:, :n_fake], deltas)
+            log_prob = gaussian_log_prob(mean[:, :n_fake], log_std[:, :n_fake], deltas, self.transition.varying_dims())
             if old_log_prob is None:  # T_phi_old: the model as it sampled, i.e. before its first step on this batch
                 old_log_prob = log_prob.detach()
             ppo = ppo_objective(log_prob, old_log_prob, advantages, self.clip_range, fake_mask)

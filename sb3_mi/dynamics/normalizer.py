@@ -52,6 +52,11 @@ class RunningNormalizer(nn.Module):
         """Standard deviation (float64), floored at ``epsilon``."""
         return self.var.sqrt().clamp_min(self.epsilon)
 
+    @property
+    def varying(self) -> th.Tensor:
+        """1.0 for the dimensions that have moved in the data so far, 0.0 for the constant ones (std under the floor)."""
+        return (self.var.sqrt() >= self.epsilon).to(self.var.dtype)
+
     def normalize(self, x: th.Tensor) -> th.Tensor:
         """:return: (x - mu_n) / sigma_n, in the dtype of ``x``"""
         return (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)

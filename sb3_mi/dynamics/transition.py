@@ -37,10 +37,14 @@ def mlp(in_dim: int, out_dim: int, net_arch: Sequence[int], activation: type[nn.
     return nn.Sequential(*layers)
 
 
-def gaussian_log_prob(mean: th.Tensor, log_std: th.Tensor, value: th.Tensor) -> th.Tensor:
-    """:return: The log-density of ``value`` under N(mean, diag(exp(log_std))^2), summed over the last dimension"""
+def gaussian_log_prob(mean: th.Tensor, log_std: th.Tensor, value: th.Tensor, dims: th.Tensor | None = None) -> th.Tensor:
+    """
+    :param dims: Weights of the dimensions (1.0: counted, 0.0: left out); None: all
+    :return: The log-density of ``value`` under N(mean, diag(exp(log_std))^2), summed over the last dimension
+    """
     z = (value - mean) / log_std.exp()
-    return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
+    terms = -0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)
+    return (terms if dims is None else terms * dims).sum(dim=-1)
 
 
 def l2_distance(mean: th.Tensor, target: th.Tensor, mask: th.Tensor | None = None) -> th.Tensor:
@@ -56,6 +60,9 @@ class GaussianTransition(nn.Module):
     Gaussian transition model. The network reads the normalised state (s - mu_n) / sigma_n and the action
     scaled to [-1, 1], and outputs the mean and log-std of the normalised state delta (s' - s) / sigma_n
     (paper, appendix "Implementation Details"). The state normaliser is a sub-module, so it is saved with the model.
+    A state dimension that has been constant in all real data so far (Humanoid's and Ant's contact forces of bodies
+    that never touch anything, ...) is predicted constant: its delta is 0, with no noise, and it is left out of the
+    log-density, so the dream does not drift along it and the PPO ratio does not depend on it.
 
     :param observation_space: The (flat Box) observation space of the real env
     :param action_space: The (Box) action space of the real env
@@ -132,7 +139,11 @@ class GaussianTransition(nn.Module):
         mean, raw_log_std = self.net(self.inputs(obs, action)).chunk(2, dim=-1)
         low, high = self.log_std_bounds
         log_std = low + 0.5 * (high - low) * (th.tanh(raw_log_std) + 1.0)
-        return mean, log_std
+        return mean * self.varying_dims(), log_std
+
+    def varying_dims(self) -> th.Tensor:
+        """:return: 1.0 for the state dimensions that moved in the real data, 0.0 for the constant ones, float32"""
+        return self.obs_normalizer.varying.float()
 
     def normalized_delta(self, obs: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
         """:return: (s' - s) / sigma_n, the quantity the network models, as float32"""
@@ -154,7 +165,7 @@ class GaussianTransition(nn.Module):
         """
         mean, log_std = self(obs, action)
         noise = th.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
-        delta = mean + log_std.exp() * noise
+        delta = mean + log_std.exp() * noise * self.varying_dims()
         return self.to_next_obs(obs, delta), delta
 
     def _inference_state(self) -> dict[str, Any]:
@@ -190,6 +201,7 @@ class GaussianTransition(nn.Module):
                 inv_std=(1.0 / std).float(),
                 std={th.float64: std, th.float32: std.float()},
                 inv_half_range=1.0 / self.action_half_range,
+                varying=self.varying_dims(),
             )
         return self._inference
 
@@ -217,6 +229,7 @@ class GaussianTransition(nn.Module):
                 delta = layer(delta)
         if self.n_models == 1:
             delta = delta.unsqueeze(0)
+        delta = delta * state["varying"]
         std = state["std"].get(obs.dtype)
         return obs + delta * std if std is not None else self.to_next_obs(obs, delta)
 
@@ -238,7 +251,7 @@ class GaussianTransition(nn.Module):
             The log-density of s' itself differs by the constant -sum(log sigma_n), which cancels in the PPO ratio.
         """
         mean, log_std = self(obs, action)
-        return gaussian_log_prob(mean, log_std, normalized_delta)
+        return gaussian_log_prob(mean, log_std, normalized_delta, self.varying_dims())
 
     def l2_loss(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
         """
