@@ -69,9 +69,10 @@ def returns_from(agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: int, d
         if terminated:
             break
     state, dream = start.clone(), 0.0
+    members = np.random.default_rng(0)  # an ensemble's draws of members (dream_member "random" or "elite")
     for _ in range(horizon):
         action, _ = agent.predict(state[0].numpy(), deterministic=deterministic)
-        state, reward, terminated, _ = agent.dynamics.step(state, th.as_tensor(action)[None])
+        state, reward, terminated, _ = agent.dynamics.step(state, th.as_tensor(action)[None], members)
         dream += float(reward[0])
         if bool(terminated[0]):
             break
