@@ -21,7 +21,6 @@ from report import append_row
 from sb3_mi import MIAgent
 from sb3_mi.dynamics.imitation import ppo_objective
 from sb3_mi.dynamics.rollouts import pack_rows
-from sb3_mi.dynamics.transition import l2_distance
 
 
 def term_gradients(agent: MIAgent) -> tuple[th.Tensor, th.Tensor]:
@@ -35,8 +34,7 @@ def term_gradients(agent: MIAgent) -> tuple[th.Tensor, th.Tensor]:
     log_prob = transition.log_prob(obs, actions, deltas)
     ppo_loss = -ppo_objective(log_prob, log_prob.detach(), advantages, imitation.clip_range, mask).sum()
     (real_obs, real_actions, real_next), real_mask = real.member_rows("obs", "actions", "next_obs")
-    mean, _ = transition(real_obs, real_actions)
-    l2_loss = imitation.eta * l2_distance(mean, transition.normalized_delta(real_obs, real_next), real_mask).sum()
+    l2_loss = imitation.eta * transition.l2_loss(real_obs, real_actions, real_next, real_mask).sum()
     params = [p for p in transition.parameters() if p.requires_grad]
     grads = [th.autograd.grad(loss, params, allow_unused=True, materialize_grads=True) for loss in (ppo_loss, l2_loss)]
     ppo_grad, l2_grad = (th.cat([g.flatten() for g in grad]) for grad in grads)

@@ -245,11 +245,8 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
         self.n_models, self.shared_critic, self.dream_member, self.n_elites = n_models, shared_critic, dream_member, n_elites
         self.disagreement_penalty, self.disagreement_truncate = disagreement_penalty, disagreement_truncate
         self.disagreement_halt = disagreement_halt
-        self.policy_validation, self.validation_freq, self.validation_ratio = (
-            policy_validation,
-            validation_freq,
-            validation_ratio,
-        )
+        self.policy_validation, self.validation_freq = policy_validation, validation_freq
+        self.validation_ratio = validation_ratio
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

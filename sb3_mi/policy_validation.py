@@ -29,10 +29,10 @@ def member_returns(policy: BasePolicy, dynamics: DreamDynamics, starts: th.Tenso
     alive = th.ones(n_models, n, dtype=th.bool)
     returns = th.zeros(n_models, n, dtype=th.float64)
     low, high = dynamics.state_bounds(obs.dtype)
+    low_action, high_action = dynamics.action_low.to(obs.dtype), dynamics.action_high.to(obs.dtype)
     for step in range(horizon):
         flat = obs.flatten(0, 1)
         predicted, _ = policy.predict(flat.float().numpy(), deterministic=True)
-        low_action, high_action = dynamics.action_low.to(obs.dtype), dynamics.action_high.to(obs.dtype)
         actions = th.clamp(th.as_tensor(predicted, dtype=obs.dtype), low_action, high_action)
         next_obs = th.clamp(transition.member_means(obs, actions.view(n_models, n, -1)), low, high)
         flat_next = next_obs.flatten(0, 1)

@@ -200,7 +200,8 @@ class ModelImitation(nn.Module):
         """
         f_real, f_fake = self.critic(real), self.critic(fake)
         hinge = hinge_loss(f_real, f_fake, self.delta, real_mask, fake_mask)
-        penalty = gradient_penalty(self.critic, *self._pairs(real, fake, real_mask, fake_mask))
+        pairs_real, pairs_fake, pair_mask = self._pairs(real, fake, real_mask, fake_mask)
+        penalty = gradient_penalty(self.critic, pairs_real, pairs_fake, mask=pair_mask)
         loss = (hinge + self.lambda_gp * penalty).sum()
         self.critic_optimizer.zero_grad()
         loss.backward()
@@ -215,16 +216,16 @@ class ModelImitation(nn.Module):
     @staticmethod
     def _pairs(
         real: th.Tensor, fake: th.Tensor, real_mask: th.Tensor | None, fake_mask: th.Tensor | None
-    ) -> tuple[th.Tensor, th.Tensor, None, th.Tensor | None]:
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
         """
         :return: Real and synthetic features paired at random for the gradient penalty (per member for (K, n, d)), and
-            the mask of the pairs that exist (the arguments of ``gradient_penalty`` after the critic)
+            the mask of the pairs that exist (None: all)
         """
         if real.dim() == 2:
             n_pairs = min(len(real), len(fake))
             pairs_real = real[th.randperm(len(real), device=real.device)[:n_pairs]]
             pairs_fake = fake[th.randperm(len(fake), device=fake.device)[:n_pairs]]
-            return pairs_real, pairs_fake, None, None
+            return pairs_real, pairs_fake, None
         members = th.arange(real.shape[0], device=real.device)[:, None]
         n_pairs = min(real.shape[1], fake.shape[1])
         shuffled, counts = [], []
@@ -235,7 +236,7 @@ class ModelImitation(nn.Module):
             shuffled.append(features[members, th.argsort(keys, dim=1)[:, :n_pairs]])
             counts.append(mask.sum(dim=1) if mask is not None else th.full((len(features),), features.shape[1]))
         pair_mask = th.arange(n_pairs, device=real.device)[None, :] < th.minimum(*counts)[:, None]
-        return shuffled[0], shuffled[1], None, pair_mask
+        return shuffled[0], shuffled[1], pair_mask
 
     def advantages(self, fake: Segments) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
         """
@@ -320,8 +321,7 @@ class ModelImitation(nn.Module):
         """
         stats: dict[str, float] = {}
         if self.model_loss == "l2":
-            mean, _ = self.transition(real_obs, real_actions)
-            loss = l2_distance(mean, self.transition.normalized_delta(real_obs, real_next), real_mask)
+            loss = self.transition.l2_loss(real_obs, real_actions, real_next, real_mask)
             self._step_transition(loss)
             return {"l2_loss": loss.mean().item()}
         assert fake is not None and fake.deltas is not None, "model_loss='wgan' needs synthetic rollouts"
@@ -374,16 +374,14 @@ class ModelImitation(nn.Module):
         """
         real, fake = self.sample(data, policies)
         stats: dict[str, float] = {}
-        if fake is not None and self.critic.n_members:  # each member's critic on that member's rows
-            real_rows, real_valid = real.member_rows("obs", "actions", "next_obs")
-            fake_rows, fake_valid = fake.member_rows("obs", "actions", "next_obs")
+        if fake is not None:
+            fields = ("obs", "actions", "next_obs")
+            if self.critic.n_members:  # each member's critic on that member's rows
+                (real_rows, real_valid), (fake_rows, fake_valid) = real.member_rows(*fields), fake.member_rows(*fields)
+            else:  # one critic on every member's rows
+                (real_rows, real_valid), (fake_rows, fake_valid) = (real.rows(*fields), None), (fake.rows(*fields), None)
             real_features, fake_features = (Critic.features(self.transition, *rows) for rows in (real_rows, fake_rows))
             stats.update(self.critic_step(real_features, fake_features, real_valid, fake_valid))
-        elif fake is not None:
-            real_features = Critic.features(self.transition, *real.rows("obs", "actions", "next_obs"))
-            fake_features = Critic.features(self.transition, *fake.rows("obs", "actions", "next_obs"))
-            stats.update(self.critic_step(real_features, fake_features))
-        if fake is not None:
             stats["synthetic_steps"] = float(fake.valid.sum().item())
         if self.l2_data == "all":
             n_real = int(real.valid.sum()) // self.transition.n_models

@@ -253,7 +253,7 @@ class GaussianTransition(nn.Module):
         mean, log_std = self(obs, action)
         return gaussian_log_prob(mean, log_std, normalized_delta, self.varying_dims())
 
-    def l2_loss(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
+    def l2_loss(self, obs: th.Tensor, action: th.Tensor, next_obs: th.Tensor, mask: th.Tensor | None = None) -> th.Tensor:
         """
         The L2 term L_l2 of Eq. (tloss): the l2 distance ||mu_phi(s, a) - (s' - s) / sigma_n||_2 between the mean and
         the real next state, in normalised delta units, averaged over the batch. As in SLBO, whose code MI builds on,
@@ -263,7 +263,8 @@ class GaussianTransition(nn.Module):
         :param obs: Real states, (batch, obs_dim) for every member or (K, batch, obs_dim) for each its own
         :param action: Real actions
         :param next_obs: Real next states
+        :param mask: With per-member rows, the rows that exist, (K, batch) (None: all)
         :return: Each member's loss, (K,) (their sum trains every member on its own loss)
         """
         mean, _ = self(obs, action)
-        return l2_distance(mean, self.normalized_delta(obs, next_obs))
+        return l2_distance(mean, self.normalized_delta(obs, next_obs), mask)
