@@ -24,6 +24,7 @@ import json
 import os
 import platform
 import resource
+import subprocess
 import time
 from importlib import metadata
 from pathlib import Path
@@ -34,6 +35,7 @@ from report import append_row, load_rows, print_report
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecNormalize
 
+import sb3_mi
 from sb3_mi.settings import TINY, ZooSettings, evaluate, load_hyperparams
 
 VERSIONED = ("sb3-mi", "torch", "stable-baselines3", "sb3-contrib", "rl_zoo3", "gymnasium", "mujoco", "numpy")
@@ -69,11 +71,18 @@ def machine_info() -> dict[str, Any]:
 
 
 def package_versions() -> dict[str, str]:
-    """:return: Versions of the packages that matter for the results"""
+    """:return: Versions of the packages that matter for the results; sb3-mi's from the code that runs (an editable
+    install's metadata keeps the version it was installed at) with its git commit when it runs from a checkout"""
     versions = {}
     for name in VERSIONED:
         with contextlib.suppress(metadata.PackageNotFoundError):
             versions[name] = metadata.version(name)
+    versions["sb3-mi"] = sb3_mi.__version__
+    with contextlib.suppress(OSError, subprocess.CalledProcessError):
+        root = Path(sb3_mi.__file__).resolve().parent.parent
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                                check=True).stdout.strip()  # fmt: skip
+        versions["sb3-mi-commit"] = commit
     return versions
 
 
