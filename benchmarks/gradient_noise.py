@@ -19,7 +19,7 @@ from dream_gap import checkpoint_parser, load_checkpoint
 from report import append_row
 
 from sb3_mi import MIAgent
-from sb3_mi.dynamics.imitation import ppo_objective
+from sb3_mi.dynamics.ppo import ppo_objective
 from sb3_mi.dynamics.rollouts import pack_rows
 
 

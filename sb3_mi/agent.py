@@ -1,38 +1,30 @@
 """MIAgent: Model Imitation (Wu et al.) as a Stable-Baselines3 algorithm."""
 
-import sys
-import time
 from collections import deque
-from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.trpo.policies import MlpPolicy
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import safe_mean
 
 from sb3_mi.callback import ModelImitationCallback
 from sb3_mi.data import RealTransitions
-from sb3_mi.dream import DreamDynamics, DreamEnv, DreamVecEnv, pessimistic_halt_reward
+from sb3_mi.dream_learning import MIDreamLearning
 from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation
 from sb3_mi.dynamics.learned_fns import resolve_env_fns
 from sb3_mi.model_learning import MIModelLearning
 from sb3_mi.persistence import MIPersistence
-from sb3_mi.policies import sync_policy_normalization, with_normalized_obs
-from sb3_mi.policy_validation import PolicyValidation
 from sb3_mi.recovery import Rollback
-from sb3_mi.trpo import MITRPO
 from sb3_mi.validation import check_env_fns, env_id_of, validate_settings, validate_spaces
 
 SelfMIAgent = TypeVar("SelfMIAgent", bound="MIAgent")
 
 
-class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
+class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
     """
     Model Imitation for model-based RL (Wu, Fan, Ramadge, Su): a Gaussian transition model learned by matching the
     distribution of its multi-step rollouts to the real ones with a WGAN (hinge loss, gradient penalty; the model is the
@@ -304,54 +296,7 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
             l2_data=self.l2_data,
         ).to(self.device)
         self.real_data = RealTransitions(self.buffer_size, self.device)
-        self.dynamics = DreamDynamics(
-            self.transition,
-            self.real_data.all_obs,
-            reward_fn,
-            termination_fn,
-            self.action_space,
-            self.observation_space,
-            self.state_clip,
-            self.real_data.initial_obs,
-            self.dream_initial_fraction,
-            self.clip_truncates,
-            self._halt_reward(),
-            self.dream_member,
-            self.n_elites,
-            self.disagreement_penalty,
-            self.disagreement_truncate,
-            self.disagreement_halt,
-            box_halts=self.clip_terminates,
-        )
-        self.dream_env = DreamVecEnv(
-            self.dynamics, self.n_dream_envs, self.observation_space, self.action_space, self.dream_horizon, self.seed
-        )
-        self.trpo = MITRPO(
-            self.policy_class,
-            self.dream_env,
-            learning_rate=self.learning_rate,
-            ent_coef=self.ent_coef,
-            sigma_min=self.sigma_min,
-            sigma_max=self.sigma_max,
-            max_rollbacks=self.max_rollbacks,
-            policy_kwargs=with_normalized_obs(self.policy_kwargs) if self.normalize_policy_obs else self.policy_kwargs,
-            seed=self.seed,
-            device=self.device,
-            **self.trpo_kwargs,
-        )
-        self.policy = self.trpo.policy
-        self.validation = None
-        if self.policy_validation:
-            gamma = self.trpo_kwargs["gamma"]
-            self.validation = PolicyValidation(
-                self.dynamics,
-                self.validation_freq,
-                self.validation_ratio,
-                self.n_dream_envs,
-                self.dream_horizon,
-                gamma,
-                self.seed,
-            )
+        self._setup_dream(reward_fn, termination_fn)
         learned = [self.learned_fns, self.learned_fns.optimizer] if self.learned_fns is not None else []
         imitation = self.imitation
         self.model_rollback = Rollback(
@@ -361,70 +306,6 @@ class MIAgent(MIModelLearning, MIPersistence, BaseAlgorithm):
         self._queue_modules: list[ActorCriticPolicy] = []
         # seconds spent in the parts of Algorithm 1 during the current learn() (the rest is TRPO in the dream)
         self.timings = {"real_collection": 0.0, "model_imitation": 0.0}
-
-    def _halt_reward(self) -> Callable[[], float] | None:
-        """:return: With ``clip_terminates`` or ``disagreement_halt``, the reward of a halted dream step; else None"""
-        if not self.clip_terminates and self.disagreement_halt is None:
-            return None
-        return pessimistic_halt_reward(self.real_data.worst_reward, self.trpo_kwargs["gamma"], self.dream_horizon)
-
-    def sync_policy_normalization(self) -> None:
-        """With ``normalize_policy_obs``: the policy reads states standardised by the statistics of all real data so far."""
-        if self.normalize_policy_obs:
-            sync_policy_normalization(self.policy, self.transition.obs_normalizer)
-
-    def reset_dream(self) -> None:
-        """Start fresh dream episodes from real states, so the policy's next rollouts come from the current model."""
-        self.trpo._last_obs = self.dream_env.reset()
-        self.trpo._last_episode_starts = np.ones(self.dream_env.num_envs, dtype=bool)
-        if self.n_models > 1:  # the unit of the disagreement thresholds, for the model just updated
-            obs, actions, _ = self.real_data.sample_transitions(min(2000, len(self.real_data)))
-            self.logger.record("dream/disagreement_on_data", self.dynamics.measure_disagreement(obs, actions))
-        if self.validation is not None:
-            self.validation.begin(self.policy)
-
-    def validation_stops(self, iteration: int) -> bool:
-        """
-        :param iteration: TRPO iterations done in the dream of the current epoch
-        :return: Whether ``policy_validation`` skips the epoch's remaining TRPO iterations now
-        """
-        if self.validation is None or not self.validation.stops(self.policy, iteration):
-            return False
-        self.logger.record("dream/validation_stops", self.validation.n_stops)
-        return True
-
-    def make_dream_env(self, max_episode_steps: int | None = None) -> DreamEnv:
-        """
-        :param max_episode_steps: Dream horizon (default: ``dream_horizon``)
-        :return: A single gymnasium env over the learned model, for any SB3 algorithm or the env checkers
-        """
-        return DreamEnv(self.dynamics, self.observation_space, self.action_space, max_episode_steps or self.dream_horizon)
-
-    def dump_logs(self) -> None:
-        """Write the generation's logs: real and dream returns, timings, and everything recorded since the last dump."""
-        elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
-        if self.ep_info_buffer:
-            self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
-            self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
-        if self.dream_env.episode_returns:
-            self.logger.record("dream/ep_rew_mean", safe_mean(list(self.dream_env.episode_returns)))
-            self.logger.record("dream/ep_len_mean", safe_mean(list(self.dream_env.episode_lengths)))
-        self.logger.record("dream/clipped_states", self.dynamics.n_clipped)
-        self.logger.record("dream/halted_steps", self.dynamics.n_halted)
-        if (disagreement := self.dynamics.pop_disagreement()) is not None:
-            self.logger.record("dream/disagreement", disagreement)
-        if self.validation is not None:
-            self.logger.record("dream/validation_stops", self.validation.n_stops)
-            self.logger.record("dream/validation_improved", self.validation.last_improved)
-        self.logger.record("mi/generation", self.generation)
-        self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
-        self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
-        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
-        self.logger.record("time/dream_timesteps", self.trpo.num_timesteps, exclude="tensorboard")
-        for key, seconds in self.timings.items():
-            self.logger.record(f"time/{key}_s", round(seconds, 2))
-        self.logger.record("time/dream_policy_s", round(elapsed - sum(self.timings.values()), 2))
-        self.logger.dump(step=self.num_timesteps)
 
     def learn(
         self: SelfMIAgent,

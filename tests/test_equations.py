@@ -10,8 +10,8 @@ from torch import nn
 
 from sb3_mi.data import steps_to_end
 from sb3_mi.dynamics.critic import Critic, gradient_penalty, hinge_loss, wasserstein_estimate
-from sb3_mi.dynamics.imitation import LOG_RATIO_BOUND, gae, ppo_objective, transition_loss
 from sb3_mi.dynamics.normalizer import RunningNormalizer
+from sb3_mi.dynamics.ppo import LOG_RATIO_BOUND, gae, ppo_objective, transition_loss
 from sb3_mi.dynamics.transition import GaussianTransition
 
 
