@@ -120,6 +120,40 @@ def per_seed_table(rows: list[Row]) -> str:
     return "\n\n".join(out)
 
 
+def welch_table(rows: list[Row], reference: str = "mi") -> str:
+    """
+    :param rows: Rows of ``load_rows``
+    :param reference: The algorithm compared with each other one
+    :return: A markdown table per env: one line per other algorithm, one column per budget, cells
+        ``difference of the means (p)``: ``reference`` minus the other algorithm, and the two-sided p-value of Welch's
+        t-test over seeds ("-" where a side has fewer than 2 seeds or both have no spread); "" if ``reference`` has no rows
+    """
+    from scipy import stats as scipy_stats
+
+    stats = aggregate(rows)
+    out = []
+    for env in sorted({env for env, algo in stats if algo == reference}):
+        others = sorted(algo for e, algo in stats if e == env and algo != reference)
+        budgets = sorted(stats[(env, reference)])
+        lines = [f"{env}: {reference} minus each algorithm, mean over seeds (Welch's t-test p, two-sided)", ""]
+        lines += ["| vs | " + " | ".join(f"{b:,}" for b in budgets) + " |", "|" + "---|" * (len(budgets) + 1)]
+        for algo in others:
+            cells = []
+            for budget in budgets:
+                mine, theirs = stats[(env, reference)][budget], stats[(env, algo)].get(budget)
+                if theirs is None:
+                    cells.append("")
+                    continue
+                a, b = mine["returns"], theirs["returns"]
+                testable = len(a) > 1 and len(b) > 1 and (a.std() > 0 or b.std() > 0)
+                p = f"{scipy_stats.ttest_ind(a, b, equal_var=False).pvalue:.3f}" if testable else "-"
+                cells.append(f"{mine['mean'] - theirs['mean']:+.1f} ({p})")
+            lines.append(f"| {algo} | " + " | ".join(cells) + " |")
+        if others:
+            out.append("\n".join(lines))
+    return "\n\n".join(out)
+
+
 def plot_curves(
     rows: list[Row], path: str | Path, title: str | None = None, log_x: bool = False, per_seed: bool = False
 ) -> Path:
@@ -172,8 +206,13 @@ def plot_curves(
 
 
 def print_report(rows: list[Row], env_id: str, plot: Path | None = None, log_x: bool = False, per_seed: bool = False) -> None:
-    """Print the summary table of one env's rows (and per seed) and, if ``plot`` is given, write their learning curves."""
+    """
+    Print the summary table of one env's rows, MI against each other algorithm (Welch's t-test), per seed, and, if
+    ``plot`` is given, write their learning curves.
+    """
     print(summary_table(rows))
+    if welch := welch_table(rows):
+        print("\n" + welch)
     if per_seed:
         print("\n" + per_seed_table(rows))
     if plot is not None:

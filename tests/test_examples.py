@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from report import plot_curves, summary_table  # noqa: E402
+from report import plot_curves, summary_table, welch_table  # noqa: E402
 from sample_efficiency import parse_overrides  # noqa: E402
 
 EVAL = ("--n-eval-episodes", "2")
@@ -104,11 +104,17 @@ def test_report_aggregates_over_seeds(tmp_path):
     table = summary_table(rows)
     assert "| mi | 1.0 ± 0.8 (3) | 2.0 ± 1.6 (3) |" in table and "| trpo | 11.0 ± 0.8 (3) |" in table
     assert plot_curves(rows, tmp_path / "p" / "curves.png", "t", log_x=True).stat().st_size > 10_000
+    # Welch's t-test of mi against trpo (equal variances and n: 4 dof): at 100, (0, 1, 2) against (10, 11, 12),
+    # t = -10 / sqrt(1/3 + 1/3) = -12.25, p = 0.00026; at 200, (0, 2, 4) against (10, 12, 14), t = -6.12, p = 0.0036
+    welch = welch_table(rows)
+    assert "| trpo | -10.0 (0.000) | -10.0 (0.004) |" in welch, welch
+    assert welch_table([r for r in rows if r["algo"] == "trpo"]) == ""
     # the command line gathers one env's rows from several files (one per algorithm or variant)
     for algo in ("mi", "trpo"):
         (tmp_path / f"{algo}.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows if r["algo"] == algo))
     stdout = run("benchmarks/report.py", "mi.jsonl", "trpo.jsonl", "--env", "E-v0", "--plot", "c.png", cwd=tmp_path)
     assert "| mi | 1.0 ± 0.8 (3) |" in stdout and "| trpo | 11.0 ± 0.8 (3) |" in stdout and (tmp_path / "c.png").is_file()
+    assert "Welch" in stdout and "| trpo | -10.0 (0.000) |" in stdout
 
 
 def test_parse_overrides():
