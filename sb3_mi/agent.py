@@ -8,6 +8,7 @@ from gymnasium import spaces
 from sb3_contrib.trpo.policies import MlpPolicy
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_mi.callback import ModelImitationCallback
@@ -66,6 +67,10 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         start from any real state)
     :param normalize_policy_obs: The policy reads states standardised by the real data's running mean and std
         (updated after each real collection), as the tuned zoo settings of TRPO/PPO on MuJoCo do with VecNormalize
+    :param normalize_dream_reward: The inner TRPO sees the dream's rewards divided by the running std of their discounted
+        return (SB3's ``VecNormalize(norm_obs=False, norm_reward=True)`` over the dream, its statistics saved with the
+        agent), as the tuned zoo settings of TRPO/PPO on MuJoCo normalise the real rewards; ``dream/ep_rew_mean`` stays
+        in the env's own units
     :param model_batch_size: Synthetic rollouts per queued policy in one model update
     :param model_learning_rate: Adam learning rate of the transition model
     :param critic_learning_rate: Adam learning rate of the WGAN critic
@@ -157,6 +162,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         dream_horizon: int = 200,
         dream_initial_fraction: float = 0.0,
         normalize_policy_obs: bool = False,
+        normalize_dream_reward: bool = False,
         model_batch_size: int = 64,
         model_learning_rate: float = 3e-4,
         critic_learning_rate: float = 1e-4,
@@ -225,6 +231,9 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.delta, self.lambda_gp, self.ent_coef, self.eta, self.model_loss = delta, lambda_gp, ent_coef, eta, model_loss
         self.n_dream_envs, self.dream_horizon, self.model_batch_size = n_dream_envs, dream_horizon, model_batch_size
         self.dream_initial_fraction, self.normalize_policy_obs = dream_initial_fraction, normalize_policy_obs
+        self.normalize_dream_reward = normalize_dream_reward
+        # normalize_dream_reward's statistics: made here, not in _setup_model, so that load() keeps the saved ones
+        self.dream_reward_rms = RunningMeanStd(shape=()) if normalize_dream_reward else None
         self.model_learning_rate, self.critic_learning_rate = model_learning_rate, critic_learning_rate
         self.model_ppo_epochs, self.model_clip_range = model_ppo_epochs, model_clip_range
         self.model_normalize_advantage, self.model_max_grad_norm = model_normalize_advantage, model_max_grad_norm

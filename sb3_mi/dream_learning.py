@@ -13,7 +13,9 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_mi.data import RealTransitions
 from sb3_mi.dream import DreamDynamics, DreamEnv, DreamVecEnv, pessimistic_halt_reward
@@ -42,6 +44,7 @@ class MIDreamLearning(BaseAlgorithm):
     dream_horizon: int
     dream_initial_fraction: float
     normalize_policy_obs: bool
+    dream_reward_rms: RunningMeanStd | None
     state_clip: float | None
     clip_truncates: bool
     clip_terminates: bool
@@ -87,9 +90,13 @@ class MIDreamLearning(BaseAlgorithm):
         self.dream_env = DreamVecEnv(
             self.dynamics, self.n_dream_envs, self.observation_space, self.action_space, self.dream_horizon, self.seed
         )
+        trpo_env: VecEnv = self.dream_env
+        if self.dream_reward_rms is not None:  # normalize_dream_reward
+            trpo_env = VecNormalize(self.dream_env, norm_obs=False, norm_reward=True, gamma=self.trpo_kwargs["gamma"])
+            trpo_env.ret_rms = self.dream_reward_rms
         self.trpo = MITRPO(
             self.policy_class,
-            self.dream_env,
+            trpo_env,
             learning_rate=self.learning_rate,
             ent_coef=self.ent_coef,
             sigma_min=self.sigma_min,
@@ -121,7 +128,11 @@ class MIDreamLearning(BaseAlgorithm):
 
     def reset_dream(self) -> None:
         """Start fresh dream episodes from real states, so the policy's next rollouts come from the current model."""
-        self.trpo._last_obs = self.dream_env.reset()
+        trpo_env = self.trpo.get_env()  # the dream, or normalize_dream_reward's VecNormalize over it (its returns restart)
+        assert trpo_env is not None
+        start_obs = trpo_env.reset()
+        assert isinstance(start_obs, np.ndarray)
+        self.trpo._last_obs = start_obs
         self.trpo._last_episode_starts = np.ones(self.dream_env.num_envs, dtype=bool)
         if self.n_models > 1:  # the unit of the disagreement thresholds, for the model just updated
             obs, actions, _ = self.real_data.sample_transitions(min(2000, len(self.real_data)))

@@ -159,3 +159,26 @@ def test_leaving_the_data_box_halts_with_the_pessimistic_reward():
     assert not agent.dynamics._data_bounded[0][2]
     next_obs, _, terminated, _ = agent.dynamics.step(states, th.zeros(len(states), 1))
     assert not terminated.any() and th.allclose(next_obs[:, 2], th.full_like(next_obs[:, 2], -8.0))
+
+
+def test_normalize_dream_reward_scales_what_trpo_sees_and_is_saved(tmp_path, tiny):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, normalize_dream_reward=True, **tiny).learn(400)
+    env, rms = agent.trpo.get_env(), agent.dream_reward_rms
+    assert isinstance(env, VecNormalize) and env.venv is agent.dream_env and env.ret_rms is rms and not env.norm_obs
+    # every dream step: 2 generations x 2 TRPO iterations x 32 steps x 4 envs, and the one step of the rollout that the
+    # loop stops when the budget is reached (SB3 steps the env once before a callback can end a rollout)
+    assert rms.count == pytest.approx((2 * 2 * 32 + 1) * 4, abs=1e-3)
+    assert min(agent.dream_env.episode_returns) < -50  # the dream's own returns stay in Pendulum's units
+    env.reset()
+    _, rewards, _, _ = env.step(np.zeros((4, 1), dtype=np.float32))
+    # VecNormalize: the discounted return's statistics updated with this step, then r / sqrt(var + 1e-8), clipped to 10
+    assert np.allclose(rewards, np.clip(env.get_original_reward() / np.sqrt(rms.var + 1e-8), -10, 10))
+    assert np.abs(env.get_original_reward()).max() > np.abs(rewards).max()  # Pendulum's costs are >1, its return std larger
+    agent.save(tmp_path / "agent")
+    loaded = MIAgent.load(tmp_path / "agent")
+    assert loaded.trpo.get_env().ret_rms is loaded.dream_reward_rms
+    assert loaded.dream_reward_rms.var == rms.var and loaded.dream_reward_rms.count == rms.count
+    plain = MIAgent("MlpPolicy", "Pendulum-v1", **tiny)
+    assert plain.trpo.get_env() is plain.dream_env and plain.dream_reward_rms is None  # off by default
