@@ -10,7 +10,8 @@ envs against the real env's raw steps per second; and the peak resident memory o
     python benchmarks/speed.py --env HalfCheetah-v5 --ensemble 1 5 7
 
 times the ensemble instead: for each K, dream-env steps per second at 16 and 256 envs (every member in one batched
-forward) and the wall time of one model-imitation update of all K members, against K times that of one model.
+forward) and the wall time of one model-imitation update of all K members, against K times that of one model
+(``--per-member-critic``: also with one critic per member instead of the shared one).
 """
 
 import argparse
@@ -66,8 +67,11 @@ def update_ms(agent: MIAgent, n_updates: int = 10) -> float:
     return 1000 * (time.perf_counter() - start) / n_updates
 
 
-def ensemble_speed(env_id: str, n_models: list[int], kwargs: dict) -> dict:
-    """:return: Per K: dream steps per second at 16 and 256 envs and the ms of one model update (after 2 generations)"""
+def ensemble_speed(env_id: str, n_models: list[int], kwargs: dict, per_member_critic: bool = False) -> dict:
+    """
+    :return: Per K: dream steps per second at 16 and 256 envs and the ms of one model update (after 2 generations);
+        with ``per_member_critic``, for K > 1 also the ms of one update with one critic per member (``shared_critic=False``)
+    """
     rows = {}
     for k in n_models:
         settings = {"n_transition": 5, "n_policy": 1, "n_l2_steps": 5, **kwargs, "n_models": k}
@@ -78,6 +82,10 @@ def ensemble_speed(env_id: str, n_models: list[int], kwargs: dict) -> dict:
             "dream_steps_per_s": {n: round(dream_steps_per_second(agent, n)) for n in (16, 256)},
             "model_update_ms": round(update_ms(agent), 1),
         }
+        if per_member_critic and k > 1:
+            agent = MIAgent("MlpPolicy", env_id, seed=0, **settings, shared_critic=False)
+            agent.learn(2 * agent.n_real_steps)
+            rows[k]["model_update_ms_per_member_critic"] = round(update_ms(agent), 1)
     one = rows.get(1)
     for k, row in rows.items():
         if one is not None:
@@ -93,12 +101,14 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out", default="benchmarks/results/speed.jsonl", help="JSON lines file to append to")
     parser.add_argument("--ensemble", nargs="+", type=int, default=None, metavar="K", help="time ensembles of K members")
+    parser.add_argument("--per-member-critic", action="store_true", help="with --ensemble: also time one critic a member")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
     kwargs = {key: eval(value) for key, value in (item.split("=", 1) for item in args.hyperparams)}
     if args.ensemble:
         machine = f"{platform.processor() or platform.machine()}, {th.get_num_threads()} torch thread(s)"
-        row = {"env": args.env, "ensemble": ensemble_speed(args.env, args.ensemble, kwargs), "hyperparams": kwargs}
+        row = {"env": args.env, "ensemble": ensemble_speed(args.env, args.ensemble, kwargs, args.per_member_critic)}
+        row["hyperparams"] = kwargs
         row["machine"] = machine
         print(json.dumps(row, indent=2))
         append_row(args.out, row)

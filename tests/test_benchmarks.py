@@ -34,10 +34,13 @@ def test_speed(tmp_path):
 
 def test_speed_of_the_ensemble(tmp_path):
     out = tmp_path / "speed.jsonl"
-    run("speed.py", "--env", "Pendulum-v1", "--ensemble", "1", "3", "--out", str(out), "--hyperparams", *TINY, cwd=tmp_path)
+    args = ["--env", "Pendulum-v1", "--ensemble", "1", "3", "--per-member-critic", "--out", str(out)]
+    run("speed.py", *args, "--hyperparams", *TINY, cwd=tmp_path)
     row = json.loads(out.read_text().splitlines()[-1])
     assert set(row["ensemble"]) == {"1", "3"} and set(row["ensemble"]["3"]["dream_steps_per_s"]) == {"16", "256"}
     assert row["ensemble"]["3"]["model_update_ms"] > 0 and "update_vs_k_single" in row["ensemble"]["3"]
+    key = "model_update_ms_per_member_critic"
+    assert row["ensemble"]["3"][key] > 0 and key not in row["ensemble"]["1"]
 
 
 def test_model_error(tmp_path):
