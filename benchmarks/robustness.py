@@ -5,7 +5,8 @@ they were for, the error if it stopped, the wall time and the deterministic retu
 
     python benchmarks/robustness.py --envs Hopper-v5 Ant-v5 --seeds 0 --timesteps 20000
 
-Rows go to ``--out`` (JSON lines; a (env, seed) already there is skipped), and the table is printed from them.
+Rows go to ``--out`` (JSON lines; an (env, seed) already run by this version of sb3-mi is skipped), and the table is
+printed from them.
 """
 
 import argparse
@@ -63,13 +64,15 @@ def run(env_id: str, seed: int, timesteps: int, overrides: dict[str, Any]) -> di
 
 def table(rows: list[dict[str, Any]]) -> str:
     """:return: A markdown table of the rows"""
-    lines = ["| env | seed | finished | model / policy rollbacks | first fault | wall time (s) | return at the end |",
-             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = ["| env | seed | code | finished | model / policy rollbacks | first fault | clipped dream steps | wall time (s) "
+             "| return at the end |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in rows:
         fault = (r["model_faults"] or r["policy_faults"] or [r["error"] or "-"])[0]
         ret = f"{r['final_return']:.1f}" if r.get("final_return") is not None else "-"
-        lines.append(f"| {r['env']} | {r['seed']} | {'yes' if r['finished'] else 'NO'} | {r['model_rollbacks']} / "
-                     f"{r['policy_rollbacks']} | {fault} | {r['wall_time_s']:.0f} | {ret} |")  # fmt: skip
+        clipped = f"{r['dream_clipped_states'] / r['dream_steps']:.1%}" if r.get("dream_steps") else "-"
+        code = " ".join(filter(None, (r["versions"].get("sb3-mi"), r["versions"].get("sb3-mi-commit"))))
+        lines.append(f"| {r['env']} | {r['seed']} | {code} | {'yes' if r['finished'] else 'NO'} | {r['model_rollbacks']} / "
+                     f"{r['policy_rollbacks']} | {fault} | {clipped} | {r['wall_time_s']:.0f} | {ret} |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -85,7 +88,13 @@ def main() -> None:
     # TINY holds the zoo's strings ("dict(net_arch=[16])"): evaluated here as the zoo evaluates them
     overrides = {k: eval(v) if isinstance(v, str) else v for k, v in TINY["mi"].items()} if args.tiny else {}
     if not args.table_only:
-        done = {(r["env"], r["seed"], r["timesteps"]) for r in load_rows(args.out) if r.get("overrides") == overrides}
+        # a run already made by this version of sb3-mi is skipped (one made by an older version is run again)
+        version = package_versions()["sb3-mi"]
+        done = {
+            (r["env"], r["seed"], r["timesteps"])
+            for r in load_rows(args.out)
+            if r.get("overrides") == overrides and r["versions"].get("sb3-mi") == version
+        }
         for env_id in args.envs:
             for seed in args.seeds:
                 if (env_id, seed, args.timesteps) in done:

@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import sb3_mi
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "n_real_steps=100",
@@ -103,7 +105,17 @@ def test_robustness(tmp_path):
     stdout = run("robustness.py", "--envs", "Pendulum-v1", "--tiny", "--timesteps", "400", "--out", str(out), cwd=tmp_path)
     row = json.loads(out.read_text())
     assert row["finished"] and row["real_steps"] == 400 and row["model_rollbacks"] == 0 and row["final_return"] < 0
-    assert "| Pendulum-v1 | 0 | yes | 0 / 0 |" in stdout
+    assert f"| Pendulum-v1 | 0 | {sb3_mi.__version__}" in stdout and "| yes | 0 / 0 | - |" in stdout
+    # run again: skipped, as this version already ran it; a row of an older version does not count
+    old = {**row, "versions": {**row["versions"], "sb3-mi": "0.0.1"}, "env": "MountainCarContinuous-v0"}
+    out.write_text(out.read_text() + json.dumps(old) + "\n")
+    args = ["--envs", "Pendulum-v1", "MountainCarContinuous-v0", "--tiny", "--timesteps", "400", "--out", str(out)]
+    stdout = run("robustness.py", *args, cwd=tmp_path)
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [(r["env"], r["versions"]["sb3-mi"]) for r in rows] == [
+        ("Pendulum-v1", sb3_mi.__version__), ("MountainCarContinuous-v0", "0.0.1"),
+        ("MountainCarContinuous-v0", sb3_mi.__version__),
+    ]  # fmt: skip
 
 
 def test_diagnose(tmp_path):
