@@ -38,7 +38,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 import sb3_mi
 from sb3_mi.settings import TINY, ZooSettings, evaluate, load_hyperparams
 
-VERSIONED = ("sb3-mi", "torch", "stable-baselines3", "sb3-contrib", "rl_zoo3", "gymnasium", "mujoco", "numpy")
+VERSIONED = ("torch", "stable-baselines3", "sb3-contrib", "rl_zoo3", "gymnasium", "mujoco", "numpy")
 
 
 # Labels of the sweep that are a zoo algorithm with fixed settings: "mi-l2" is the l2-only ablation of MI (the same
@@ -73,11 +73,10 @@ def machine_info() -> dict[str, Any]:
 def package_versions() -> dict[str, str]:
     """:return: Versions of the packages that matter for the results; sb3-mi's from the code that runs (an editable
     install's metadata keeps the version it was installed at) with its git commit when it runs from a checkout"""
-    versions = {}
+    versions = {"sb3-mi": sb3_mi.__version__}
     for name in VERSIONED:
         with contextlib.suppress(metadata.PackageNotFoundError):
             versions[name] = metadata.version(name)
-    versions["sb3-mi"] = sb3_mi.__version__
     with contextlib.suppress(OSError, subprocess.CalledProcessError):
         root = Path(sb3_mi.__file__).resolve().parent.parent
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
