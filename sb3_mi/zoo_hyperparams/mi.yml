@@ -46,6 +46,13 @@ Ant-v5:
 # hit the rail at x = +-1, where the model, which has almost no data of it, lets the cart run on past the rail with the
 # pole up: the dream promised 1000 where the real env gave 50 (seed 0: 114 / 134 at 5k / 10k real steps). See
 # docs/BENCHMARKS.md.
+# n_models 5 with disagreement_halt 2 and model_batch_size 13 (not in the paper, which trains one model): five members,
+# and a dream step where they disagree more than twice their spread on the real data ends as a termination (MOReL's
+# halt; reward 0 here). Why: with one model (sb3-mi 0.2.0, 10 seeds) two seeds fell back, seed 7 from 1000 to 520 at
+# 20k real steps as its cart drifted to the rail over ~500 steps, where the single model kept promising the whole
+# episode; the members disagree there ~180 steps before the rail. With these settings all 10 seeds hold 1000 at 5k,
+# 10k, 15k and 20k. model_batch_size 13: 13 rollouts per member and queued policy, 65 an update against the single
+# model's 64, so an update costs what it did (1279-1290 s for 20k real steps, as 0.2.0's 1250 s). See docs/BENCHMARKS.md.
 InvertedPendulum-v5:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
@@ -57,6 +64,9 @@ InvertedPendulum-v5:
   ent_coef: !!float 1e-5
   clip_terminates: true
   state_clip: 0.1
+  n_models: 5
+  disagreement_halt: 2.0
+  model_batch_size: 13
 
 Hopper-v5:
   n_timesteps: !!float 1e5
