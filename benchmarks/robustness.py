@@ -49,7 +49,7 @@ def run(env_id: str, seed: int, timesteps: int, overrides: dict[str, Any]) -> di
     row["model_rollbacks"], row["policy_rollbacks"] = agent.model_rollback.total, agent.trpo.rollback.total
     row["model_faults"], row["policy_faults"] = agent.model_rollback.faults[:5], agent.trpo.rollback.faults[:5]
     row["dream_clipped_states"], row["dream_halted_steps"] = agent.dynamics.n_clipped, agent.dynamics.n_halted
-    row["dream_steps"] = agent.trpo.num_timesteps
+    row["dream_left_data_box"], row["dream_steps"] = agent.dynamics.n_left_data, agent.trpo.num_timesteps
     per_dim = agent.dynamics.n_clipped_dims
     top = th.argsort(per_dim, descending=True)[:10]
     row["clipped_dims_top"] = {int(d): int(per_dim[d]) for d in top if per_dim[d] > 0}  # state dim: dream steps clipped

@@ -96,6 +96,7 @@ class DreamDynamics:
         self._bounds: tuple[th.Tensor, th.Tensor] | None = None
         self._data_bounded: tuple[th.Tensor, th.Tensor] | None = None  # which bounds are the data's, not the space's
         self.n_clipped = 0  # dream steps whose next state had to be clipped
+        self.n_left_data = 0  # of them, those clipped at a bound of the data's box (not only at the space's own bounds)
         self.n_clipped_dims = th.zeros(observation_space.shape[0], dtype=th.long)  # of them, per state dimension
         self.n_halted = 0  # dream steps that left the data's box and ended their episode (with ``halt_reward``)
 
@@ -185,16 +186,18 @@ class DreamDynamics:
         clipped = th.clamp(next_obs, low, high)
         dims_clipped = clipped != next_obs
         was_clipped = dims_clipped.any(dim=-1)
+        assert self._data_bounded is not None
+        below, above = dims_clipped & (clipped == low), dims_clipped & (clipped == high)
+        left_data = ((below & self._data_bounded[0]) | (above & self._data_bounded[1])).any(dim=-1)
         self.n_clipped += int(was_clipped.sum())
+        self.n_left_data += int(left_data.sum())
         self.n_clipped_dims += dims_clipped.sum(dim=0)
         next_obs = clipped
         rewards = self.reward_fn(obs, actions, next_obs).reshape(-1).float()
         terminated = self.termination_fn(obs, actions, next_obs).reshape(-1).bool()
         halted = th.zeros_like(terminated)
         if self.halt_reward is not None and self.box_halts and self.state_clip is not None:
-            assert self._data_bounded is not None
-            below, above = dims_clipped & (clipped == low), dims_clipped & (clipped == high)
-            halted = ((below & self._data_bounded[0]) | (above & self._data_bounded[1])).any(dim=-1)
+            halted = left_data
         if self.halt_reward is not None and disagreement is not None and self.disagreement_halt is not None:
             halted = halted | (disagreement > self.disagreement_halt * self.data_disagreement)  # MOReL's detector
         if self.halt_reward is not None:

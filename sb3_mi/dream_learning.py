@@ -167,6 +167,7 @@ class MIDreamLearning(BaseAlgorithm):
             self.logger.record("dream/ep_rew_mean", safe_mean(list(self.dream_env.episode_returns)))
             self.logger.record("dream/ep_len_mean", safe_mean(list(self.dream_env.episode_lengths)))
         self.logger.record("dream/clipped_states", self.dynamics.n_clipped)
+        self.logger.record("dream/left_data_box", self.dynamics.n_left_data)
         self.logger.record("dream/halted_steps", self.dynamics.n_halted)
         if (disagreement := self.dynamics.pop_disagreement()) is not None:
             self.logger.record("dream/disagreement", disagreement)

@@ -122,6 +122,26 @@ def test_runaway_dream_states_are_clipped_counted_and_optionally_cut(clip_trunca
         assert not dones.any()
 
 
+def test_clips_at_the_data_box_are_told_from_clips_at_the_space_bounds():
+    from conftest import TINY
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, state_clip=0.1, **TINY).learn(200)
+    agent.dynamics.state_bounds()
+    data_high = agent.dynamics._data_bounded[1]
+    # 200 random steps: sin(theta) reaches its space bound 1, cos(theta) (the pole never upright) stays below 0.7
+    assert data_high[0] and not data_high[1], "the precondition on Pendulum's data box no longer holds"
+    dream: DreamVecEnv = agent.dream_env
+    for dim, leaves_data in ((1, False), (0, True)):
+        with th.no_grad():  # one dimension runs away: its predicted delta is 1000 state-stds
+            agent.transition.net[-1].bias[:, :3] = 0.0
+            agent.transition.net[-1].bias[:, dim] = 1000.0
+        dream.reset()
+        clipped, left = agent.dynamics.n_clipped, agent.dynamics.n_left_data
+        dream.step(np.zeros((dream.num_envs, 1), dtype=np.float32))
+        assert agent.dynamics.n_clipped - clipped == dream.num_envs
+        assert agent.dynamics.n_left_data - left == (dream.num_envs if leaves_data else 0)
+
+
 def test_pessimistic_halt_reward():
     from sb3_mi.dream import pessimistic_halt_reward
 
