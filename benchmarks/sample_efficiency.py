@@ -70,17 +70,33 @@ def machine_info() -> dict[str, Any]:
                 torch_threads=th.get_num_threads())  # fmt: skip
 
 
+def git_commit(root: Path) -> str | None:
+    """
+    :param root: A checkout of sb3-mi
+    :return: Its short commit, with "-dirty" when the package or the benchmark scripts differ from it (results files
+        do not count); None outside a git checkout
+    """
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, check=True).stdout.strip()
+
+    try:
+        changed = git("status", "--porcelain", "--", "sb3_mi", "benchmarks/*.py")
+        return git("rev-parse", "--short", "HEAD") + ("-dirty" if changed else "")
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
 def package_versions() -> dict[str, str]:
     """:return: Versions of the packages that matter for the results; sb3-mi's from the code that runs (an editable
-    install's metadata keeps the version it was installed at) with its git commit when it runs from a checkout"""
+    install's metadata keeps the version it was installed at) with its git commit (:func:`git_commit`) when it runs
+    from a checkout"""
     versions = {"sb3-mi": sb3_mi.__version__}
     for name in VERSIONED:
         with contextlib.suppress(metadata.PackageNotFoundError):
             versions[name] = metadata.version(name)
-    with contextlib.suppress(OSError, subprocess.CalledProcessError):
-        root = Path(sb3_mi.__file__).resolve().parent.parent
-        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                check=True).stdout.strip()  # fmt: skip
+    commit = git_commit(Path(sb3_mi.__file__).resolve().parent.parent)
+    if commit is not None:
         versions["sb3-mi-commit"] = commit
     return versions
 

@@ -11,7 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from report import plot_curves, summary_table, welch_table  # noqa: E402
-from sample_efficiency import parse_overrides  # noqa: E402
+from sample_efficiency import git_commit, parse_overrides  # noqa: E402
 
 EVAL = ("--n-eval-episodes", "2")
 
@@ -145,3 +145,26 @@ def test_examples_run_from_the_built_wheel_outside_the_checkout(tmp_path):
                                 text=True, timeout=180)  # fmt: skip
         assert result.returncode == 0, f"{name}:\n{result.stderr[-3000:]}"
         assert "after 400 real" in result.stdout or "real-env return" in result.stdout, name
+
+
+def test_git_commit_marks_changed_code_not_results(tmp_path):
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(tmp_path), *args], capture_output=True, text=True, check=True).stdout.strip()
+
+    assert git_commit(tmp_path) is None  # not a checkout
+    git("init", "-q")
+    (tmp_path / "sb3_mi").mkdir()
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    (tmp_path / "sb3_mi" / "agent.py").write_text("x = 1\n")
+    (tmp_path / "benchmarks" / "speed.py").write_text("y = 1\n")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    head = git("rev-parse", "--short", "HEAD")
+    assert git_commit(tmp_path) == head
+    (tmp_path / "benchmarks" / "results" / "run.jsonl").write_text("{}\n")  # a benchmark appending its rows
+    assert git_commit(tmp_path) == head
+    (tmp_path / "benchmarks" / "speed.py").write_text("y = 2\n")
+    assert git_commit(tmp_path) == f"{head}-dirty"
+    git("checkout", "-q", "--", "benchmarks/speed.py")
+    (tmp_path / "sb3_mi" / "new.py").write_text("z = 1\n")  # untracked code counts too
+    assert git_commit(tmp_path) == f"{head}-dirty"
