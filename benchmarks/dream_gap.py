@@ -8,7 +8,9 @@ correlation between the two across start states.
 
 ``--checkpoint`` is the path without suffix of an MIAgent zip and its real data (``.zip`` and ``.real.pkl``, as
 benchmarks/sample_efficiency.py writes them after each budget). Works for the MuJoCo envs whose observation is
-``qpos[k:]`` followed by ``qvel`` (HalfCheetah, Hopper, Walker2d, Swimmer, InvertedPendulum).
+``qpos[k:]`` followed by ``qvel`` (HalfCheetah, Hopper, Walker2d, Swimmer, InvertedPendulum) and for Pendulum-v1
+(observation cos, sin, angular velocity). ``--initial-states`` draws the starts from the real episodes' first states
+(where an evaluation starts: Pendulum hanging at a random angle) instead of from all real states.
 """
 
 import argparse
@@ -44,9 +46,17 @@ def load_checkpoint(args: argparse.Namespace) -> MIAgent:
     return agent
 
 
-def set_mujoco_state(env: gym.Env, obs: np.ndarray) -> None:
-    """Put a MuJoCo env in the state of an observation ``qpos[k:] ++ qvel`` (the excluded positions keep their value)."""
+def set_env_state(env: gym.Env, obs: np.ndarray) -> None:
+    """
+    Put the env in the state of an observation: a MuJoCo env whose observation is ``qpos[k:] ++ qvel`` (the excluded
+    positions keep their value), or Pendulum-v1 (angle and angular velocity from cos, sin, velocity).
+    """
     sim = env.unwrapped
+    if sim.spec is not None and sim.spec.id.startswith("Pendulum"):
+        sim.state = np.array([np.arctan2(obs[1], obs[0]), obs[2]], dtype=np.float64)
+        if not np.allclose(sim._get_obs(), obs, atol=1e-5):
+            raise ValueError(f"{sim.spec.id}: setting the state did not reproduce the observation")
+        return
     n_pos = len(obs) - sim.model.nv
     if n_pos < 0 or n_pos > sim.model.nq:
         raise ValueError(f"an observation of size {len(obs)} is not qpos[k:] ++ qvel for {sim.spec.id}")
@@ -60,7 +70,7 @@ def set_mujoco_state(env: gym.Env, obs: np.ndarray) -> None:
 def returns_from(agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: int, deterministic: bool) -> tuple[float, float]:
     """:return: The real and the dream return of ``horizon`` policy steps from the state ``start`` (1, obs_dim)"""
     env.reset(seed=0)
-    set_mujoco_state(env, start[0].numpy())
+    set_env_state(env, start[0].numpy())
     obs, real = start[0].numpy(), 0.0
     for _ in range(horizon):
         action, _ = agent.predict(obs, deterministic=deterministic)
@@ -84,16 +94,21 @@ def main() -> None:
     parser.add_argument("--horizons", nargs="+", type=int, default=[20, 50, 200], help="steps of each comparison")
     parser.add_argument("--n-starts", type=int, default=24, help="real start states, drawn uniformly from the real data")
     parser.add_argument("--last-generations", type=int, default=None, help="draw starts from the last n generations only")
+    parser.add_argument("--initial-states", action="store_true", help="draw starts from the real episodes' first states")
     parser.add_argument("--stochastic", action="store_true", help="sample the policy (default: deterministic, as evaluated)")
     args = parser.parse_args()
     agent = load_checkpoint(args)
     agent.transition.eval()
     generations = agent.real_data.generations[-args.last_generations :] if args.last_generations else None
-    states = th.cat([g.obs for g in generations]) if generations else agent.real_data.all_obs()
+    if args.initial_states:
+        states = agent.real_data.initial_obs()
+    else:
+        states = th.cat([g.obs for g in generations]) if generations else agent.real_data.all_obs()
     picks = np.random.default_rng(args.seed).integers(len(states), size=args.n_starts)
     env = gym.make(args.env)
     row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "n_starts": args.n_starts}
-    row.update(last_generations=args.last_generations, deterministic=not args.stochastic, horizons={})
+    row.update(last_generations=args.last_generations, initial_states=args.initial_states, deterministic=not args.stochastic)
+    row["horizons"] = {}
     for horizon in args.horizons:
         pairs = np.array([returns_from(agent, env, states[i : i + 1], horizon, not args.stochastic) for i in picks])
         real, dream = pairs[:, 0], pairs[:, 1]

@@ -17,6 +17,7 @@ from sb3_mi.dream_learning import MIDreamLearning
 from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation
 from sb3_mi.dynamics.learned_fns import resolve_env_fns
+from sb3_mi.env_fns import get_env_fns
 from sb3_mi.model_learning import MIModelLearning
 from sb3_mi.persistence import MIPersistence
 from sb3_mi.recovery import Rollback
@@ -87,6 +88,9 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
     :param transition_kwargs: Keywords of :class:`GaussianTransition` (net_arch, spectral_norm, ...)
     :param critic_kwargs: Keywords of :class:`Critic` (net_arch, ...)
     :param state_clip: Dream states are clipped to this multiple of the real states' range beyond it (None: off)
+    :param project_states: Map each dream state onto the observations the env can produce, with the env's registered
+        ``project_fn`` (Pendulum-v1, Reacher, InvertedDoublePendulum: each (cos, sin) pair onto the unit circle; not in
+        the paper, see CHANGELOG.md); envs without one are unaffected
     :param clip_truncates: A dream episode whose state had to be clipped ends there (truncated), so runaway model
         states do not feed the policy (see :class:`DreamDynamics`)
     :param clip_terminates: A dream step that leaves the real data's box (``state_clip``) ends the episode as a
@@ -177,6 +181,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         transition_kwargs: dict[str, Any] | None = None,
         critic_kwargs: dict[str, Any] | None = None,
         state_clip: float | None = 1.0,
+        project_states: bool = True,
         clip_truncates: bool = False,
         clip_terminates: bool = False,
         n_models: int = 1,
@@ -242,6 +247,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.transition_kwargs = transition_kwargs or {}
         self.critic_kwargs = critic_kwargs or {}
         self.state_clip, self.clip_truncates, self.buffer_size = state_clip, clip_truncates, buffer_size
+        self.project_states = project_states
         self.clip_terminates, self.max_rollbacks = clip_terminates, max_rollbacks
         self.n_models, self.shared_critic, self.dream_member, self.n_elites = n_models, shared_critic, dream_member, n_elites
         self.disagreement_penalty, self.disagreement_truncate = disagreement_penalty, disagreement_truncate
@@ -305,7 +311,8 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
             l2_data=self.l2_data,
         ).to(self.device)
         self.real_data = RealTransitions(self.buffer_size, self.device)
-        self._setup_dream(reward_fn, termination_fn)
+        known = get_env_fns(self.env_id) if self.env_id is not None else None
+        self._setup_dream(reward_fn, termination_fn, known.project_fn if known is not None and self.project_states else None)
         learned = [self.learned_fns, self.learned_fns.optimizer] if self.learned_fns is not None else []
         imitation = self.imitation
         self.model_rollback = Rollback(

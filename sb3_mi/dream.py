@@ -56,6 +56,8 @@ class DreamDynamics:
         ``data_disagreement`` ends the episode as a termination with the halt reward (MOReL's unknown state-action
         detector, Kidambi et al. 2020, whose threshold is also set from the disagreement on the data); None: off
     :param box_halts: With ``halt_reward``, leaving the data's box halts (False: only the disagreement does)
+    :param project_fn: Maps each (clipped) next state onto the observations the env can produce (the registered
+        ``project_fn`` of :func:`sb3_mi.env_fns.register_env_fns`: Pendulum's (cos, sin) onto the unit circle); None: off
     """
 
     def __init__(
@@ -77,8 +79,9 @@ class DreamDynamics:
         disagreement_truncate: float | None = None,
         disagreement_halt: float | None = None,
         box_halts: bool = True,
+        project_fn: Callable[[th.Tensor], th.Tensor] | None = None,
     ) -> None:
-        self.transition, self.start_states = transition, start_states
+        self.transition, self.start_states, self.project_fn = transition, start_states, project_fn
         self.dream_member, self.n_elites = dream_member, n_elites or transition.n_models
         self.disagreement_penalty, self.disagreement_truncate = disagreement_penalty, disagreement_truncate
         self.disagreement_halt, self.box_halts = disagreement_halt, box_halts
@@ -192,7 +195,7 @@ class DreamDynamics:
         self.n_clipped += int(was_clipped.sum())
         self.n_left_data += int(left_data.sum())
         self.n_clipped_dims += dims_clipped.sum(dim=0)
-        next_obs = clipped
+        next_obs = clipped if self.project_fn is None else self.project_fn(clipped)
         rewards = self.reward_fn(obs, actions, next_obs).reshape(-1).float()
         terminated = self.termination_fn(obs, actions, next_obs).reshape(-1).bool()
         halted = th.zeros_like(terminated)

@@ -61,12 +61,18 @@ class MIDreamLearning(BaseAlgorithm):
     sigma_max: float
     max_rollbacks: int
 
-    def _setup_dream(self, reward_fn: Callable[..., th.Tensor], termination_fn: Callable[..., th.Tensor]) -> None:
+    def _setup_dream(
+        self,
+        reward_fn: Callable[..., th.Tensor],
+        termination_fn: Callable[..., th.Tensor],
+        project_fn: Callable[[th.Tensor], th.Tensor] | None = None,
+    ) -> None:
         """
         Build the dream over ``self.transition`` and the inner TRPO whose policy is the agent's.
 
         :param reward_fn: Batched reward r(s, a, s') of the dream
         :param termination_fn: Batched termination (s, a, s') of the dream
+        :param project_fn: Projection of the dream's states onto the env's possible observations (None: off)
         """
         self.dynamics = DreamDynamics(
             self.transition,
@@ -86,6 +92,7 @@ class MIDreamLearning(BaseAlgorithm):
             self.disagreement_truncate,
             self.disagreement_halt,
             box_halts=self.clip_terminates,
+            project_fn=project_fn,
         )
         self.dream_env = DreamVecEnv(
             self.dynamics, self.n_dream_envs, self.observation_space, self.action_space, self.dream_horizon, self.seed

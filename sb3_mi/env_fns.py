@@ -19,28 +19,52 @@ import torch as th
 
 RewardFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
 TerminationFn = Callable[[th.Tensor, th.Tensor, th.Tensor], th.Tensor]
+ProjectFn = Callable[[th.Tensor], th.Tensor]
 HealthyFn = Callable[[th.Tensor], th.Tensor]
 
 
 class EnvFns(NamedTuple):
-    """Reward and termination functions of one environment."""
+    """Reward and termination functions of one environment, and the projection of its observations (if any)."""
 
     reward_fn: RewardFn
     termination_fn: TerminationFn
+    project_fn: ProjectFn | None = None
 
 
 _REGISTRY: dict[str, EnvFns] = {}
 
 
-def register_env_fns(env_id: str, reward_fn: RewardFn, termination_fn: TerminationFn) -> None:
+def register_env_fns(
+    env_id: str, reward_fn: RewardFn, termination_fn: TerminationFn, project_fn: ProjectFn | None = None
+) -> None:
     """
     Register (or override) the reward and termination functions of an environment.
 
     :param env_id: gymnasium id, e.g. ``"MyEnv-v0"``
     :param reward_fn: ``(obs [B,d], action [B,a], next_obs [B,d]) -> [B]`` float reward
     :param termination_fn: same inputs ``-> [B]`` bool, True when the episode terminated (not truncated)
+    :param project_fn: ``next_obs [B,d] -> [B,d]``: maps a predicted observation onto the nearest one the env can
+        produce (e.g. a (cos, sin) pair onto the unit circle); None: every observation in the space is possible
     """
-    _REGISTRY[env_id] = EnvFns(reward_fn, termination_fn)
+    _REGISTRY[env_id] = EnvFns(reward_fn, termination_fn, project_fn)
+
+
+def unit_circle(pairs: list[tuple[int, int]]) -> ProjectFn:
+    """
+    :param pairs: The (cos, sin) index pairs of the observation, each the cosine and sine of one angle
+    :return: A projection that divides each pair by its norm, so it lies on the unit circle again (the angle the model
+        predicted is kept, its radius, which no real observation has off 1, is dropped)
+    """
+    cos_idx, sin_idx = [c for c, _ in pairs], [s for _, s in pairs]
+
+    def project(next_obs: th.Tensor) -> th.Tensor:
+        radius = th.hypot(next_obs[:, cos_idx], next_obs[:, sin_idx]).clamp_min(1e-6)
+        projected = next_obs.clone()
+        projected[:, cos_idx] = next_obs[:, cos_idx] / radius
+        projected[:, sin_idx] = next_obs[:, sin_idx] / radius
+        return projected
+
+    return project
 
 
 def get_env_fns(env_id: str) -> EnvFns | None:
@@ -316,14 +340,16 @@ def _register_defaults() -> None:
         register_env_fns(f"Hopper-{version}", *_make_locomotion_fns(5, 1e-3, _hopper_healthy, always_healthy_reward=v4))
         register_env_fns(f"Walker2d-{version}", *_make_locomotion_fns(8, 1e-3, _walker_healthy, always_healthy_reward=v4))
         register_env_fns(f"InvertedPendulum-{version}", *_make_inverted_pendulum_fns(reward_on_termination=v4))
-        register_env_fns(f"InvertedDoublePendulum-{version}", *_make_inverted_double_pendulum_fns(reward_on_termination=v4))
-        register_env_fns(f"Reacher-{version}", *_make_reacher_fns(before_step=v4))
+        # obs [x, sin q1, sin q2, cos q1, cos q2, ...] and [cos q1, cos q2, sin q1, sin q2, ...]: the pairs are angles
+        double_pendulum = _make_inverted_double_pendulum_fns(reward_on_termination=v4)
+        _REGISTRY[f"InvertedDoublePendulum-{version}"] = double_pendulum._replace(project_fn=unit_circle([(3, 1), (4, 2)]))
+        _REGISTRY[f"Reacher-{version}"] = _make_reacher_fns(before_step=v4)._replace(project_fn=unit_circle([(0, 2), (1, 3)]))
     # Ant-v5 obs: [qpos[2:] (13), qvel (14), clip(cfrc_ext[1:], -1, 1) (78)]; Ant-v4 (default use_contact_forces=False)
     # has no contact forces in obs and no contact cost
     ant_v5 = _make_locomotion_fns(13, 0.5, _ant_healthy, contact_slice=slice(27, None), contact_cost_weight=5e-4)
     register_env_fns("Ant-v5", *ant_v5)
     register_env_fns("Ant-v4", *_make_locomotion_fns(13, 0.5, _ant_healthy, always_healthy_reward=True))
-    register_env_fns("Pendulum-v1", pendulum_reward, never_terminates)
+    register_env_fns("Pendulum-v1", pendulum_reward, never_terminates, unit_circle([(0, 1)]))  # obs [cos, sin, theta_dot]
     register_env_fns("MountainCarContinuous-v0", mountain_car_reward, mountain_car_termination)
 
 

@@ -45,6 +45,7 @@ def test_dream_vec_env_is_one_batched_mean_step(trained_agent):
     obs_t, act_t = th.as_tensor(obs), th.as_tensor(actions).double()
     low, high = trained_agent.dynamics.state_bounds()
     expected = trained_agent.transition.predict_mean(obs_t, act_t).clamp(low, high)
+    expected[:, :2] /= th.hypot(expected[:, 0], expected[:, 1])[:, None]  # Pendulum's (cos, sin) onto the unit circle
     assert (low >= th.as_tensor(dream.observation_space.low)).all() and (
         high <= th.as_tensor(dream.observation_space.high)
     ).all()
@@ -142,6 +143,24 @@ def test_clips_at_the_data_box_are_told_from_clips_at_the_space_bounds():
         assert agent.dynamics.n_left_data - left == (dream.num_envs if leaves_data else 0)
 
 
+@pytest.mark.parametrize("project_states", [True, False])
+def test_dream_states_are_projected_onto_the_unit_circle(project_states):
+    from conftest import TINY
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, project_states=project_states, **TINY).learn(200)
+    with th.no_grad():  # a model whose every step shrinks (cos, sin) by about half a state-std: off the unit circle
+        agent.transition.net[-1].bias[:, :2] = -0.5
+    dream: DreamVecEnv = agent.dream_env
+    obs = dream.reset()
+    for _ in range(5):
+        obs, _, _, _ = dream.step(np.zeros((dream.num_envs, 1), dtype=np.float32))
+    radius = np.hypot(obs[:, 0], obs[:, 1])
+    if project_states:  # the angle of the model's prediction, on the circle every real observation lies on
+        assert np.allclose(radius, 1.0, atol=1e-5)
+    else:
+        assert not np.allclose(radius, 1.0, atol=1e-2)
+
+
 def test_pessimistic_halt_reward():
     from sb3_mi.dream import pessimistic_halt_reward
 
@@ -170,9 +189,10 @@ def test_leaving_the_data_box_halts_with_the_pessimistic_reward():
     assert not terminated.any()  # the model predicts no change: inside the box, nothing halts
     with th.no_grad():
         agent.transition.net[-1].bias[:, 2] = -1e4  # thdot runs away
+    halted_before = agent.dynamics.n_halted
     next_obs, rewards, terminated, truncated = agent.dynamics.step(states, th.zeros(len(states), 1))
     assert terminated.all() and not truncated.any() and th.allclose(rewards, th.full_like(rewards, halt))
-    assert agent.dynamics.n_halted == len(states)
+    assert agent.dynamics.n_halted - halted_before == len(states)
     # with state_clip 1 the box of thdot is the space's +-8 (the real env clips thdot there too): clipped, no halt
     agent.dynamics.state_clip, agent.dynamics._bounds = 1.0, None
     agent.dynamics.state_bounds()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_mi.env_fns import EnvFns, get_env_fns, never_terminates, register_env_fns
+from sb3_mi.env_fns import EnvFns, get_env_fns, never_terminates, register_env_fns, unit_circle
 
 SEED = 0
 N_STEPS = 500
@@ -167,3 +167,20 @@ def test_registry() -> None:
     assert th.equal(fns.reward_fn(obs, obs[:, :1], obs), th.full((3,), -2.0))
     terminated = fns.termination_fn(obs, obs[:, :1], obs)
     assert terminated.dtype == th.bool and terminated.shape == (3,) and not terminated.any()
+
+
+def test_unit_circle_projection_hand_case() -> None:
+    project = unit_circle([(0, 2)])
+    obs = th.tensor([[1.2, 7.0, 1.6], [0.0, -3.0, -0.5]])  # (cos, sin) = (1.2, 1.6): radius 2; (0, -0.5): radius 0.5
+    expected = th.tensor([[0.6, 7.0, 0.8], [0.0, -3.0, -1.0]])
+    assert th.allclose(project(obs), expected) and obs[0, 0] == 1.2  # the other dims kept, the input untouched
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "Reacher-v5", "InvertedDoublePendulum-v5"])
+def test_projection_keeps_real_observations(env_id: str) -> None:
+    # the registered pairs are the env's (cos, sin) pairs: its real observations are fixed points of the projection
+    fns = get_env_fns(env_id)
+    assert fns is not None and fns.project_fn is not None
+    obs = th.as_tensor(_rollout(env_id)[0], dtype=th.float64)
+    assert th.allclose(fns.project_fn(obs), obs, atol=1e-5)
+    assert not th.allclose(fns.project_fn(1.1 * obs), 1.1 * obs, atol=1e-3)
