@@ -67,26 +67,71 @@ def set_env_state(env: gym.Env, obs: np.ndarray) -> None:
         raise ValueError(f"{sim.spec.id}: setting the state did not reproduce the observation")
 
 
-def returns_from(agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: int, deterministic: bool) -> tuple[float, float]:
-    """:return: The real and the dream return of ``horizon`` policy steps from the state ``start`` (1, obs_dim)"""
+def trajectories_from(
+    agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: int, deterministic: bool
+) -> tuple[list[float], list[float], np.ndarray, np.ndarray]:
+    """
+    :return: The rewards and the states of ``horizon`` policy steps from the state ``start`` (1, obs_dim), in the real
+        env and in the dream (each ends early where its episode terminates)
+    """
     env.reset(seed=0)
     set_env_state(env, start[0].numpy())
-    obs, real = start[0].numpy(), 0.0
+    obs, real_rewards, real_states = start[0].numpy(), [], []
     for _ in range(horizon):
         action, _ = agent.predict(obs, deterministic=deterministic)
         obs, reward, terminated, _, _ = env.step(action)
-        real += float(reward)
+        real_rewards.append(float(reward))
+        real_states.append(obs)
         if terminated:
             break
-    state, dream = start.clone(), 0.0
+    state, dream_rewards, dream_states = start.clone(), [], []
     members = np.random.default_rng(0)  # an ensemble's draws of members (dream_member "random" or "elite")
     for _ in range(horizon):
         action, _ = agent.predict(state[0].numpy(), deterministic=deterministic)
         state, reward, terminated, _ = agent.dynamics.step(state, th.as_tensor(action)[None], members)
-        dream += float(reward[0])
+        dream_rewards.append(float(reward[0]))
+        dream_states.append(state[0].numpy())
         if bool(terminated[0]):
             break
-    return real, dream
+    return real_rewards, dream_rewards, np.array(real_states), np.array(dream_states)
+
+
+def returns_from(agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: int, deterministic: bool) -> tuple[float, float]:
+    """:return: The real and the dream return of ``horizon`` policy steps from the state ``start`` (1, obs_dim)"""
+    real, dream, _, _ = trajectories_from(agent, env, start, horizon, deterministic)
+    return sum(real), sum(dream)
+
+
+def plot_trajectories(agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: int, path: str) -> None:
+    """
+    Plot each state dimension of one start's real and dream trajectories (and, if the dream projects its states, of
+    the dream without the projection) to ``path``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = {"real env": None, "dream": agent.dynamics.project_fn}
+    if agent.dynamics.project_fn is not None:
+        runs["dream without project_states"] = None
+    obs_dim = start.shape[1]
+    fig, axes = plt.subplots(obs_dim, 1, figsize=(7, 1.6 * obs_dim + 0.6), sharex=True, squeeze=False)
+    project_fn = agent.dynamics.project_fn
+    for label, project in runs.items():
+        agent.dynamics.project_fn = project
+        real_rewards, dream_rewards, real_states, dream_states = trajectories_from(agent, env, start, horizon, True)
+        states, rewards = (real_states, real_rewards) if label == "real env" else (dream_states, dream_rewards)
+        for dim, ax in enumerate(axes[:, 0]):
+            ax.plot(states[:, dim], label=f"{label} (return {sum(rewards):.0f})", linewidth=1.2)
+            ax.set_ylabel(f"obs[{dim}]")
+    agent.dynamics.project_fn = project_fn
+    axes[0, 0].legend(fontsize=8)
+    axes[-1, 0].set_xlabel("policy step from the same real state")
+    fig.suptitle(f"{env.spec.id if env.spec else ''}: real and dream trajectories, {agent.num_timesteps} real steps")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    print(f"wrote {path}")
 
 
 def main() -> None:
@@ -96,6 +141,7 @@ def main() -> None:
     parser.add_argument("--last-generations", type=int, default=None, help="draw starts from the last n generations only")
     parser.add_argument("--initial-states", action="store_true", help="draw starts from the real episodes' first states")
     parser.add_argument("--stochastic", action="store_true", help="sample the policy (default: deterministic, as evaluated)")
+    parser.add_argument("--plot", default=None, help="plot the first start's trajectories (longest horizon) to this PNG")
     args = parser.parse_args()
     agent = load_checkpoint(args)
     agent.transition.eval()
@@ -108,6 +154,7 @@ def main() -> None:
     env = gym.make(args.env)
     row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "n_starts": args.n_starts}
     row.update(last_generations=args.last_generations, initial_states=args.initial_states, deterministic=not args.stochastic)
+    row["project_states"] = bool(agent.dynamics.project_fn is not None)
     row["horizons"] = {}
     for horizon in args.horizons:
         pairs = np.array([returns_from(agent, env, states[i : i + 1], horizon, not args.stochastic) for i in picks])
@@ -121,6 +168,8 @@ def main() -> None:
         }
         print(f"H={horizon:4d}: real {real.mean():9.2f}  dream {dream.mean():9.2f}  correlation {corr:5.2f}")
     append_row(args.out, row)
+    if args.plot:
+        plot_trajectories(agent, env, states[picks[0] : picks[0] + 1], max(args.horizons), args.plot)
 
 
 if __name__ == "__main__":

@@ -58,13 +58,13 @@ def test_model_error(tmp_path):
     assert png.stat().st_size > 1000
 
 
-def tiny_checkpoint(tmp_path: Path) -> Path:
-    """:return: The path (without suffix) of a tiny InvertedPendulum MIAgent zip and its real data"""
+def tiny_checkpoint(tmp_path: Path, env_id: str = "InvertedPendulum-v5") -> Path:
+    """:return: The path (without suffix) of a tiny MIAgent zip and its real data"""
     from conftest import TINY as AGENT_TINY
 
     from sb3_mi import MIAgent
 
-    agent = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=0, **AGENT_TINY).learn(200)
+    agent = MIAgent("MlpPolicy", env_id, seed=0, **AGENT_TINY).learn(200)
     agent.save(tmp_path / "ckpt.zip")
     agent.save_replay_buffer(tmp_path / "ckpt.real.pkl")
     return tmp_path / "ckpt"
@@ -79,6 +79,17 @@ def test_dream_gap(tmp_path):
     assert row["real_steps"] == 200 and set(row["horizons"]) == {"5", "10"} and "H=   5" in stdout
     for result in row["horizons"].values():  # InvertedPendulum: 1 a step until the pole falls, in both worlds
         assert 0 < result["real_mean"] <= 10 and 0 < result["dream_mean"] <= 10
+
+
+def test_dream_gap_on_pendulum_from_initial_states_with_a_plot(tmp_path):
+    tiny_checkpoint(tmp_path, "Pendulum-v1")
+    out, plot = tmp_path / "gap.jsonl", tmp_path / "gap.png"
+    args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "Pendulum-v1", "--horizons", "20", "--initial-states"]
+    run("dream_gap.py", *args, "--n-starts", "3", "--out", str(out), "--plot", str(plot), cwd=tmp_path)
+    row = json.loads(out.read_text())
+    assert row["initial_states"] and row["project_states"] and plot.stat().st_size > 10_000
+    result = row["horizons"]["20"]  # Pendulum's reward is at most 0 a step, and at least -16.3
+    assert -16.3 * 20 <= result["real_mean"] <= 0 and -16.3 * 20 <= result["dream_mean"] <= 0
 
 
 def test_gradient_noise(tmp_path):

@@ -144,10 +144,13 @@ def test_clips_at_the_data_box_are_told_from_clips_at_the_space_bounds():
 
 
 @pytest.mark.parametrize("project_states", [True, False])
-def test_dream_states_are_projected_onto_the_unit_circle(project_states):
+def test_dream_states_are_projected_onto_the_unit_circle(project_states, tmp_path):
     from conftest import TINY
 
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, project_states=project_states, **TINY).learn(200)
+    agent.save(tmp_path / "agent.zip")  # the setting is saved, and load can change it
+    assert (MIAgent.load(tmp_path / "agent.zip").dynamics.project_fn is not None) == project_states
+    assert MIAgent.load(tmp_path / "agent.zip", project_states=False).dynamics.project_fn is None
     with th.no_grad():  # a model whose every step shrinks (cos, sin) by about half a state-std: off the unit circle
         agent.transition.net[-1].bias[:, :2] = -0.5
     dream: DreamVecEnv = agent.dream_env
