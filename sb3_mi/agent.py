@@ -90,7 +90,8 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
     :param state_clip: Dream states are clipped to this multiple of the real states' range beyond it (None: off)
     :param project_states: Map each dream state onto the observations the env can produce, with the env's registered
         ``project_fn`` (Pendulum-v1, Reacher, InvertedDoublePendulum: each (cos, sin) pair onto the unit circle; not in
-        the paper, see CHANGELOG.md); envs without one are unaffected
+        the paper). It makes Pendulum's dream truthful but did not make its learning better (CHANGELOG.md), so it is off
+        by default; envs without a ``project_fn`` are unaffected
     :param clip_truncates: A dream episode whose state had to be clipped ends there (truncated), so runaway model
         states do not feed the policy (see :class:`DreamDynamics`)
     :param clip_terminates: A dream step that leaves the real data's box (``state_clip``) ends the episode as a
@@ -181,7 +182,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         transition_kwargs: dict[str, Any] | None = None,
         critic_kwargs: dict[str, Any] | None = None,
         state_clip: float | None = 1.0,
-        project_states: bool = True,
+        project_states: bool = False,
         clip_truncates: bool = False,
         clip_terminates: bool = False,
         n_models: int = 1,

@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import sb3_mi
 
@@ -58,13 +59,13 @@ def test_model_error(tmp_path):
     assert png.stat().st_size > 1000
 
 
-def tiny_checkpoint(tmp_path: Path, env_id: str = "InvertedPendulum-v5") -> Path:
-    """:return: The path (without suffix) of a tiny MIAgent zip and its real data"""
+def tiny_checkpoint(tmp_path: Path, env_id: str = "InvertedPendulum-v5", **kwargs: Any) -> Path:
+    """:return: The path (without suffix) of a tiny MIAgent zip (MIAgent keywords ``kwargs``) and its real data"""
     from conftest import TINY as AGENT_TINY
 
     from sb3_mi import MIAgent
 
-    agent = MIAgent("MlpPolicy", env_id, seed=0, **AGENT_TINY).learn(200)
+    agent = MIAgent("MlpPolicy", env_id, seed=0, **AGENT_TINY, **kwargs).learn(200)
     agent.save(tmp_path / "ckpt.zip")
     agent.save_replay_buffer(tmp_path / "ckpt.real.pkl")
     return tmp_path / "ckpt"
@@ -82,7 +83,7 @@ def test_dream_gap(tmp_path):
 
 
 def test_dream_gap_on_pendulum_from_initial_states_with_a_plot(tmp_path):
-    tiny_checkpoint(tmp_path, "Pendulum-v1")
+    tiny_checkpoint(tmp_path, "Pendulum-v1", project_states=True)
     out, plot = tmp_path / "gap.jsonl", tmp_path / "gap.png"
     args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "Pendulum-v1", "--horizons", "20", "--initial-states"]
     run("dream_gap.py", *args, "--n-starts", "3", "--out", str(out), "--plot", str(plot), cwd=tmp_path)

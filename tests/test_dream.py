@@ -45,7 +45,6 @@ def test_dream_vec_env_is_one_batched_mean_step(trained_agent):
     obs_t, act_t = th.as_tensor(obs), th.as_tensor(actions).double()
     low, high = trained_agent.dynamics.state_bounds()
     expected = trained_agent.transition.predict_mean(obs_t, act_t).clamp(low, high)
-    expected[:, :2] /= th.hypot(expected[:, 0], expected[:, 1])[:, None]  # Pendulum's (cos, sin) onto the unit circle
     assert (low >= th.as_tensor(dream.observation_space.low)).all() and (
         high <= th.as_tensor(dream.observation_space.high)
     ).all()

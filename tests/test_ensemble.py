@@ -24,14 +24,11 @@ def digest(tensor: th.Tensor) -> str:
 
 @pytest.mark.parametrize("env_id", ["Pendulum-v1", "InvertedPendulum-v5"])
 def test_one_member_reproduces_the_single_model_bit_for_bit(env_id):
-    """
-    n_models=1 trains exactly the parameters the single-model code (sb3-mi 0.2.0) trained with the same seed (without
-    the projection of Pendulum's dream states, which 0.2.0 did not have).
-    """
+    """n_models=1 trains exactly the parameters the single-model code (sb3-mi 0.2.0) trained with the same seed."""
     reference = json.loads(REFERENCE.read_text())
     if reference["torch"] != th.__version__:
         pytest.skip(f"reference written with torch {reference['torch']}; bitwise results differ across versions")
-    agent = MIAgent("MlpPolicy", env_id, seed=3, n_models=1, project_states=False, **TINY)
+    agent = MIAgent("MlpPolicy", env_id, seed=3, n_models=1, **TINY)
     agent.learn(400)
     params = agent.get_parameters()
     digests = {
