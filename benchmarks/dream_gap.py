@@ -112,20 +112,22 @@ def plot_trajectories(agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: i
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = {"real env": None, "dream": agent.dynamics.project_fn}
-    if agent.dynamics.project_fn is not None:
-        runs["dream without project_states"] = None
+    real_rewards, dream_rewards, real_states, dream_states = trajectories_from(agent, env, start, horizon, True)
+    curves = [("real env", real_states, real_rewards), ("dream", dream_states, dream_rewards)]
+    project_fn = agent.dynamics.project_fn
+    if project_fn is not None:
+        agent.dynamics.project_fn = None
+        try:
+            _, unprojected_rewards, _, unprojected_states = trajectories_from(agent, env, start, horizon, True)
+        finally:
+            agent.dynamics.project_fn = project_fn
+        curves.append(("dream without project_states", unprojected_states, unprojected_rewards))
     obs_dim = start.shape[1]
     fig, axes = plt.subplots(obs_dim, 1, figsize=(7, 1.6 * obs_dim + 0.6), sharex=True, squeeze=False)
-    project_fn = agent.dynamics.project_fn
-    for label, project in runs.items():
-        agent.dynamics.project_fn = project
-        real_rewards, dream_rewards, real_states, dream_states = trajectories_from(agent, env, start, horizon, True)
-        states, rewards = (real_states, real_rewards) if label == "real env" else (dream_states, dream_rewards)
+    for label, states, rewards in curves:
         for dim, ax in enumerate(axes[:, 0]):
             ax.plot(states[:, dim], label=f"{label} (return {sum(rewards):.0f})", linewidth=1.2)
             ax.set_ylabel(f"obs[{dim}]")
-    agent.dynamics.project_fn = project_fn
     axes[0, 0].legend(fontsize=8)
     axes[-1, 0].set_xlabel("policy step from the same real state")
     fig.suptitle(f"{env.spec.id if env.spec else ''}: real and dream trajectories, {agent.num_timesteps} real steps")
@@ -154,7 +156,7 @@ def main() -> None:
     env = gym.make(args.env)
     row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "n_starts": args.n_starts}
     row.update(last_generations=args.last_generations, initial_states=args.initial_states, deterministic=not args.stochastic)
-    row["project_states"] = bool(agent.dynamics.project_fn is not None)
+    row["project_states"] = agent.dynamics.project_fn is not None
     row["horizons"] = {}
     for horizon in args.horizons:
         pairs = np.array([returns_from(agent, env, states[i : i + 1], horizon, not args.stochastic) for i in picks])

@@ -17,7 +17,6 @@ from sb3_mi.dream_learning import MIDreamLearning
 from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation
 from sb3_mi.dynamics.learned_fns import resolve_env_fns
-from sb3_mi.env_fns import get_env_fns
 from sb3_mi.model_learning import MIModelLearning
 from sb3_mi.persistence import MIPersistence
 from sb3_mi.recovery import Rollback
@@ -289,9 +288,8 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.transition.eval()
         n_critics = 0 if self.shared_critic or self.n_models == 1 else self.n_models
         self.critic = Critic(self.transition, **self.critic_kwargs, n_members=n_critics).to(self.device)
-        reward_fn, termination_fn, self.learned_fns = resolve_env_fns(
-            self.env_id, self.reward_fn, self.termination_fn, self.transition
-        )
+        env_fns, self.learned_fns = resolve_env_fns(self.env_id, self.reward_fn, self.termination_fn, self.transition)
+        reward_fn, termination_fn = env_fns.reward_fn, env_fns.termination_fn
         check_env_fns(reward_fn, termination_fn, self.observation_space, self.action_space)
         self.imitation = ModelImitation(
             self.transition,
@@ -312,8 +310,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
             l2_data=self.l2_data,
         ).to(self.device)
         self.real_data = RealTransitions(self.buffer_size, self.device)
-        known = get_env_fns(self.env_id) if self.env_id is not None else None
-        self._setup_dream(reward_fn, termination_fn, known.project_fn if known is not None and self.project_states else None)
+        self._setup_dream(reward_fn, termination_fn, env_fns.project_fn if self.project_states else None)
         learned = [self.learned_fns, self.learned_fns.optimizer] if self.learned_fns is not None else []
         imitation = self.imitation
         self.model_rollback = Rollback(

@@ -189,10 +189,13 @@ class DreamDynamics:
         clipped = th.clamp(next_obs, low, high)
         dims_clipped = clipped != next_obs
         was_clipped = dims_clipped.any(dim=-1)
-        assert self._data_bounded is not None
-        below, above = dims_clipped & (clipped == low), dims_clipped & (clipped == high)
-        left_data = ((below & self._data_bounded[0]) | (above & self._data_bounded[1])).any(dim=-1)
-        self.n_clipped += int(was_clipped.sum())
+        n_clipped = int(was_clipped.sum())
+        left_data = th.zeros_like(was_clipped)
+        if n_clipped:  # which clips were at the data's box, not only at the space's own bounds
+            assert self._data_bounded is not None
+            below, above = dims_clipped & (clipped == low), dims_clipped & (clipped == high)
+            left_data = ((below & self._data_bounded[0]) | (above & self._data_bounded[1])).any(dim=-1)
+        self.n_clipped += n_clipped
         self.n_left_data += int(left_data.sum())
         self.n_clipped_dims += dims_clipped.sum(dim=0)
         next_obs = clipped if self.project_fn is None else self.project_fn(clipped)

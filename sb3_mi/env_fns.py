@@ -341,9 +341,9 @@ def _register_defaults() -> None:
         register_env_fns(f"Walker2d-{version}", *_make_locomotion_fns(8, 1e-3, _walker_healthy, always_healthy_reward=v4))
         register_env_fns(f"InvertedPendulum-{version}", *_make_inverted_pendulum_fns(reward_on_termination=v4))
         # obs [x, sin q1, sin q2, cos q1, cos q2, ...] and [cos q1, cos q2, sin q1, sin q2, ...]: the pairs are angles
-        double_pendulum = _make_inverted_double_pendulum_fns(reward_on_termination=v4)
-        _REGISTRY[f"InvertedDoublePendulum-{version}"] = double_pendulum._replace(project_fn=unit_circle([(3, 1), (4, 2)]))
-        _REGISTRY[f"Reacher-{version}"] = _make_reacher_fns(before_step=v4)._replace(project_fn=unit_circle([(0, 2), (1, 3)]))
+        double_pendulum = _make_inverted_double_pendulum_fns(reward_on_termination=v4)[:2]
+        register_env_fns(f"InvertedDoublePendulum-{version}", *double_pendulum, unit_circle([(3, 1), (4, 2)]))
+        register_env_fns(f"Reacher-{version}", *_make_reacher_fns(before_step=v4)[:2], unit_circle([(0, 2), (1, 3)]))
     # Ant-v5 obs: [qpos[2:] (13), qvel (14), clip(cfrc_ext[1:], -1, 1) (78)]; Ant-v4 (default use_contact_forces=False)
     # has no contact forces in obs and no contact cost
     ant_v5 = _make_locomotion_fns(13, 0.5, _ant_healthy, contact_slice=slice(27, None), contact_cost_weight=5e-4)

@@ -11,7 +11,7 @@ from torch.nn import functional as F
 from sb3_mi.data import RealTransitions
 from sb3_mi.dynamics.critic import Critic
 from sb3_mi.dynamics.transition import GaussianTransition, mlp
-from sb3_mi.env_fns import get_env_fns
+from sb3_mi.env_fns import EnvFns, get_env_fns
 
 
 class LearnedEnvFns(nn.Module):
@@ -88,22 +88,23 @@ class LearnedEnvFns(nn.Module):
 
 def resolve_env_fns(
     env_id: str | None, reward_fn: Any, termination_fn: Any, transition: GaussianTransition
-) -> tuple[Any, Any, LearnedEnvFns | None]:
+) -> tuple[EnvFns, LearnedEnvFns | None]:
     """
     The dream's reward and termination: the user's, else the registered ones of the env, else learned heads (with a
-    warning that says so and what to pass instead).
+    warning that says so and what to pass instead); and the env's registered projection of observations, if any.
 
     :param env_id: The real env's id (None: unknown)
     :param reward_fn: The user's batched reward function, or None
     :param termination_fn: The user's batched termination function, or None
     :param transition: The transition model (its normaliser gives the learned heads' features)
-    :return: The reward and termination functions, and the learned heads if any were needed
+    :return: The reward, termination and projection functions, and the learned heads if any were needed
     """
     known = get_env_fns(env_id) if env_id is not None else None
     reward_fn = reward_fn or (known.reward_fn if known else None)
     termination_fn = termination_fn or (known.termination_fn if known else None)
+    project_fn = known.project_fn if known else None
     if reward_fn is not None and termination_fn is not None:
-        return reward_fn, termination_fn, None
+        return EnvFns(reward_fn, termination_fn, project_fn), None
     learned = LearnedEnvFns(transition).to(transition.action_center.device)
     missing = [name for name, fn in (("reward_fn", reward_fn), ("termination_fn", termination_fn)) if fn is None]
     warnings.warn(
@@ -111,4 +112,4 @@ def resolve_env_fns(
         f"{' and a learned '.join(n.replace('_fn', '') for n in missing)} model trained on the real transitions. "
         "Pass reward_fn= / termination_fn= (batched torch functions of (obs, action, next_obs)) for exact ones."
     )
-    return reward_fn or learned.reward_fn, termination_fn or learned.termination_fn, learned
+    return EnvFns(reward_fn or learned.reward_fn, termination_fn or learned.termination_fn, project_fn), learned
