@@ -1,0 +1,106 @@
+"""
+Can a policy learn in this model? The model of a saved MIAgent is frozen and a policy is trained in its dream alone
+(no real steps, no model updates), its deterministic return on the real env measured every ``--every`` dream steps.
+It separates the two ways MI can fail at a budget: a model in which no policy does well (the dream's fault), or a
+model in which a policy does well but the one MI trained in the loop does not (the fault of training in the loop).
+
+    python benchmarks/dream_policy.py --checkpoint /work/ckpt/pendulum/Pendulum-v1_mi_2 --env Pendulum-v1 \
+        --policies own fresh zoo --project on
+
+The policies: ``own``, the agent's own policy and inner TRPO, continued; ``fresh``, a new policy with the agent's
+TRPO settings (the paper's std box and entropy bonus); ``zoo``, a new sb3-contrib TRPO with the zoo-tuned entry of
+this project's trpo.yml for the env (its batch of n_envs x n_steps spread over the dream's envs; its VecNormalize,
+if any, over the dream). ``--project on`` / ``off`` sets the dream's ``project_states`` (default: as saved).
+"""
+
+import time
+
+import gymnasium as gym
+import numpy as np
+from dream_gap import checkpoint_parser, load_checkpoint
+from report import append_row
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+from sb3_mi import MIAgent
+from sb3_mi.dynamics.learned_fns import resolve_env_fns
+from sb3_mi.settings import evaluate, load_hyperparams
+from sb3_mi.trpo import MITRPO
+
+
+def set_projection(agent: MIAgent, env_id: str, project: str) -> None:
+    """Switch the dream's projection on or off (``project``: on, off, saved)."""
+    if project == "saved":
+        return
+    if project == "off":
+        agent.dynamics.project_fn = None
+        return
+    project_fn = resolve_env_fns(env_id, agent.reward_fn, agent.termination_fn, agent.transition)[0].project_fn
+    if project_fn is None:
+        raise ValueError(f"{env_id} registers no project_fn: --project on has nothing to switch on")
+    agent.dynamics.project_fn = project_fn
+
+
+def make_policy(agent: MIAgent, kind: str, env_id: str, seed: int) -> tuple[BaseAlgorithm, VecEnv]:
+    """
+    :param kind: own, fresh or zoo (see the module's docstring)
+    :return: The model to train in the agent's dream, and the env to evaluate it on (a VecNormalize for a zoo entry
+        that normalises)
+    """
+    if kind == "own":
+        return agent.trpo, load_hyperparams(env_id, "mi").make_env(eval_env=True)
+    dream = agent.dream_env
+    if kind == "fresh":
+        model: BaseAlgorithm = MITRPO(
+            agent.policy_class, dream, learning_rate=agent.learning_rate, ent_coef=agent.ent_coef,
+            sigma_min=agent.sigma_min, sigma_max=agent.sigma_max, seed=seed, device="cpu", **agent.trpo_kwargs,
+        )  # fmt: skip
+        return model, load_hyperparams(env_id, "mi").make_env(eval_env=True)
+    settings = load_hyperparams(env_id, "trpo")
+    batch = settings.n_envs * settings.kwargs.get("n_steps", 2048)
+    train_env: VecEnv = dream
+    if settings.normalize is not None:
+        train_env = VecNormalize(dream, gamma=settings.kwargs.get("gamma", 0.99), **settings.normalize)
+    model = settings.build(seed, env=train_env, n_steps=max(1, batch // dream.num_envs), device="cpu")
+    return model, settings.make_env(eval_env=True)
+
+
+def main() -> None:
+    parser = checkpoint_parser(__doc__, "benchmarks/results/dream_policy.jsonl")
+    parser.add_argument("--policies", nargs="+", default=["own", "fresh", "zoo"], choices=["own", "fresh", "zoo"])
+    parser.add_argument("--project", default="saved", choices=["saved", "on", "off"], help="the dream's project_states")
+    parser.add_argument("--steps", type=int, default=300_000, help="dream steps of training per policy")
+    parser.add_argument("--every", type=int, default=50_000, help="dream steps between real evaluations")
+    parser.add_argument("--n-eval-episodes", type=int, default=10)
+    args = parser.parse_args()
+    for kind in args.policies:
+        agent = load_checkpoint(args)  # every policy starts from the checkpoint (own: its policy as saved)
+        set_projection(agent, args.env, args.project)
+        agent.reset_dream()
+        model, eval_env = make_policy(agent, kind, args.env, args.seed)
+        model._last_obs = agent.dream_env.reset() if kind != "own" else model._last_obs  # type: ignore[assignment]
+        model._last_episode_starts = np.ones(agent.dream_env.num_envs, dtype=bool)
+        if isinstance(model.get_env(), VecNormalize):
+            model._last_obs = model.get_env().normalize_obs(model._last_obs)  # type: ignore[union-attr, arg-type]
+        row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "policy": kind}
+        row.update(project_states=agent.dynamics.project_fn is not None, seed=args.seed, curve=[])
+        start, done = time.time(), 0
+        if kind == "own":
+            row["curve"].append(
+                {"dream_steps": 0, "real": evaluate(model, eval_env, args.n_eval_episodes, 10_000 + args.seed)[0]}
+            )
+        while done < args.steps:
+            agent.dream_env.episode_returns.clear()
+            model.learn(args.every, reset_num_timesteps=False)
+            done += args.every
+            dream_returns = list(agent.dream_env.episode_returns)
+            real, _ = evaluate(model, eval_env, args.n_eval_episodes, 10_000 + args.seed)
+            point = {"dream_steps": done, "real": real, "dream": float(np.mean(dream_returns)) if dream_returns else None}
+            row["curve"].append({**point, "seconds": round(time.time() - start, 1)})
+            print(f"{kind:5s} {done:8d} dream steps: real {real:9.2f}  dream (training episodes) {point['dream']}", flush=True)
+        append_row(args.out, row)
+
+
+if __name__ == "__main__":
+    gym.logger.min_level = 40  # evaluate_policy's Monitor warning is not news here
+    main()
