@@ -11,14 +11,17 @@ The policies: ``own``, the agent's own policy and inner TRPO, continued; ``fresh
 TRPO settings (the paper's std box and entropy bonus); ``zoo``, a new sb3-contrib TRPO with the zoo-tuned entry of
 this project's trpo.yml for the env (its batch of n_envs x n_steps spread over the dream's envs; its VecNormalize,
 if any, over the dream). ``--project on`` / ``off`` sets the dream's ``project_states`` (default: as saved).
+``--hyperparams fresh.gamma=0.9 zoo.use_sde=False`` changes a new policy's TRPO keywords (``key=value``: both).
 """
 
 import time
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from dream_gap import checkpoint_parser, load_checkpoint
 from report import append_row
+from sample_efficiency import parse_overrides
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
@@ -41,9 +44,10 @@ def set_projection(agent: MIAgent, env_id: str, project: str) -> None:
     agent.dynamics.project_fn = project_fn
 
 
-def make_policy(agent: MIAgent, kind: str, env_id: str, seed: int) -> tuple[BaseAlgorithm, VecEnv]:
+def make_policy(agent: MIAgent, kind: str, env_id: str, seed: int, overrides: dict[str, Any]) -> tuple[BaseAlgorithm, VecEnv]:
     """
     :param kind: own, fresh or zoo (see the module's docstring)
+    :param overrides: TRPO keywords of a new policy (fresh, zoo) replacing its settings
     :return: The model to train in the agent's dream, and the env to evaluate it on (a VecNormalize for a zoo entry
         that normalises)
     """
@@ -51,17 +55,16 @@ def make_policy(agent: MIAgent, kind: str, env_id: str, seed: int) -> tuple[Base
         return agent.trpo, load_hyperparams(env_id, "mi").make_env(eval_env=True)
     dream = agent.dream_env
     if kind == "fresh":
-        model: BaseAlgorithm = MITRPO(
-            agent.policy_class, dream, learning_rate=agent.learning_rate, ent_coef=agent.ent_coef,
-            sigma_min=agent.sigma_min, sigma_max=agent.sigma_max, seed=seed, device="cpu", **agent.trpo_kwargs,
-        )  # fmt: skip
+        kwargs = {"learning_rate": agent.learning_rate, "ent_coef": agent.ent_coef, "sigma_min": agent.sigma_min}
+        kwargs.update(sigma_max=agent.sigma_max, **agent.trpo_kwargs)
+        model: BaseAlgorithm = MITRPO(agent.policy_class, dream, seed=seed, device="cpu", **{**kwargs, **overrides})
         return model, load_hyperparams(env_id, "mi").make_env(eval_env=True)
     settings = load_hyperparams(env_id, "trpo")
     batch = settings.n_envs * settings.kwargs.get("n_steps", 2048)
     train_env: VecEnv = dream
     if settings.normalize is not None:
         train_env = VecNormalize(dream, gamma=settings.kwargs.get("gamma", 0.99), **settings.normalize)
-    model = settings.build(seed, env=train_env, n_steps=max(1, batch // dream.num_envs), device="cpu")
+    model = settings.build(seed, env=train_env, **{"n_steps": max(1, batch // dream.num_envs), "device": "cpu", **overrides})
     return model, settings.make_env(eval_env=True)
 
 
@@ -72,18 +75,24 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300_000, help="dream steps of training per policy")
     parser.add_argument("--every", type=int, default=50_000, help="dream steps between real evaluations")
     parser.add_argument("--n-eval-episodes", type=int, default=10)
+    parser.add_argument(
+        "--hyperparams", nargs="+", default=[], metavar="[POLICY.]KEY=VALUE", help="a new policy's TRPO keywords"
+    )
     args = parser.parse_args()
+    overrides = parse_overrides(args.hyperparams, ["fresh", "zoo"])
     for kind in args.policies:
         agent = load_checkpoint(args)  # every policy starts from the checkpoint (own: its policy as saved)
         set_projection(agent, args.env, args.project)
         agent.reset_dream()
-        model, eval_env = make_policy(agent, kind, args.env, args.seed)
+        model, eval_env = make_policy(agent, kind, args.env, args.seed, overrides.get(kind, {}))
         model._last_obs = agent.dream_env.reset() if kind != "own" else model._last_obs  # type: ignore[assignment]
         model._last_episode_starts = np.ones(agent.dream_env.num_envs, dtype=bool)
         if isinstance(model.get_env(), VecNormalize):
             model._last_obs = model.get_env().normalize_obs(model._last_obs)  # type: ignore[union-attr, arg-type]
         row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "policy": kind}
-        row.update(project_states=agent.dynamics.project_fn is not None, seed=args.seed, curve=[])
+        row.update(
+            project_states=agent.dynamics.project_fn is not None, seed=args.seed, hyperparams=overrides.get(kind, {}), curve=[]
+        )
         start, done = time.time(), 0
         if kind == "own":
             row["curve"].append(
