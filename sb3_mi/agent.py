@@ -48,6 +48,11 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
     :param normalize_advantage: TRPO: normalise the advantage
     :param target_kl: TRPO: KL trust region
     :param sub_sampling_factor: TRPO: sub-sample the batch of the policy step
+    :param use_sde: Explore with generalized State Dependent Exploration (gSDE, Raffin et al., CoRL 2021; not in the paper) in
+        the dream, the real collection and the model update's synthetic rollouts (one noise matrix per rollout). The
+        std box (``sigma_min``, ``sigma_max``) then bounds the entries of gSDE's std matrix, not the action's std
+    :param sde_sample_freq: With ``use_sde``, sample a new noise matrix every n steps of the dream and of the real
+        collection (-1: only at the start of each rollout)
     :param n_real_steps: Real env steps per generation (D_i)
     :param n_epochs: N: epochs of (model updates, policy updates) per real collection
     :param n_transition: n_transition: model-imitation updates per epoch
@@ -149,6 +154,8 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         normalize_advantage: bool = True,
         target_kl: float = 0.01,
         sub_sampling_factor: int = 1,
+        use_sde: bool = False,
+        sde_sample_freq: int = -1,
         n_real_steps: int = 1000,
         n_epochs: int = 1,
         n_transition: int = 100,
@@ -216,6 +223,8 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
             device=device,
             support_multi_env=True,
             seed=seed,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
         )
         self.trpo_kwargs = dict(
             n_steps=n_steps,
@@ -230,6 +239,8 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
             normalize_advantage=normalize_advantage,
             target_kl=target_kl,
             sub_sampling_factor=sub_sampling_factor,
+            use_sde=use_sde,
+            sde_sample_freq=sde_sample_freq,
         )
         self.n_real_steps, self.n_epochs, self.n_transition, self.n_policy = n_real_steps, n_epochs, n_transition, n_policy
         self.horizon, self.n_queue, self.sigma_min, self.sigma_max = horizon, n_queue, sigma_min, sigma_max

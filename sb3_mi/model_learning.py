@@ -49,6 +49,9 @@ class MIModelLearning(BaseAlgorithm):
     def queued_policies(self) -> list[ActorCriticPolicy]:
         """:return: The queue Q_pi as policies, oldest first"""
         while len(self._queue_modules) < len(self.policy_queue):
+            if self.policy.use_sde:  # gSDE's sampled matrices hold the graph of log_std, which deepcopy refuses
+                with th.no_grad():
+                    self.policy.reset_noise()
             self._queue_modules.append(copy.deepcopy(self.policy))
         for module, state in zip(self._queue_modules, self.policy_queue, strict=False):
             module.load_state_dict(state)

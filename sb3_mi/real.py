@@ -32,6 +32,8 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     callback.on_rollout_start()
     continue_training = True
     for step in range(n_iters):
+        if agent.use_sde and (step == 0 or (agent.sde_sample_freq > 0 and step % agent.sde_sample_freq == 0)):
+            agent.policy.reset_noise(n_envs)  # as SB3's collect_rollouts samples gSDE's exploration matrices
         try:
             with th.no_grad():
                 actions, _, _ = agent.policy(obs_as_tensor(agent._last_obs, agent.device))  # type: ignore[arg-type]

@@ -177,3 +177,40 @@ def test_normalize_policy_obs(tiny, tmp_path):
     th.testing.assert_close(loaded.policy.features_extractor.mean, extractor.mean)
     with pytest.raises(ValueError, match="features_extractor_class"):
         MIAgent("MlpPolicy", "Pendulum-v1", normalize_policy_obs=True, policy_kwargs=dict(features_extractor_class=object))
+
+
+def test_gsde_in_the_dream_the_real_env_and_the_synthetic_rollouts(tiny, tmp_path):
+    from stable_baselines3.common.distributions import StateDependentNoiseDistribution
+
+    from sb3_mi.dynamics.rollouts import synthetic_rollouts
+    from sb3_mi.real import collect_real
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, use_sde=True, sde_sample_freq=4, **tiny)
+    assert agent.trpo.use_sde and isinstance(agent.policy.action_dist, StateDependentNoiseDistribution)
+    agent.learn(400)
+    assert agent.trpo.num_timesteps > 0 and th.isfinite(agent.policy.log_std).all()
+    std = th.exp(agent.policy.log_std)  # the box bounds the entries of gSDE's std matrix
+    assert ((std >= 0.1 * 2.0 - 1e-6) & (std <= 0.3 * 2.0 + 1e-6)).all()
+    # the real collection draws a new matrix every 4 steps, as SB3's collect_rollouts does
+    calls = []
+    reset_noise = agent.policy.reset_noise
+    agent.policy.reset_noise = lambda n_envs=1: calls.append(n_envs) or reset_noise(n_envs)  # type: ignore[method-assign]
+    collect_real(agent, agent._init_callback(None), 16)
+    agent.policy.reset_noise = reset_noise  # type: ignore[method-assign]
+    assert calls == [1, 1, 1, 1]
+    chunk = agent.real_data.generations[-1]
+    # synthetic rollouts: one matrix per rollout, so two rollouts from the same start state act differently
+    start = chunk.obs[:1].expand(1, 6, -1).clone()
+    low, high = (th.as_tensor(bound) for bound in (agent.action_space.low, agent.action_space.high))
+    segments = synthetic_rollouts(
+        agent.transition, agent.policy, start, th.full((1, 6), 3), 3, agent.imitation.termination_fn, low, high
+    )
+    first_actions = segments.actions[0, :, 0, 0]
+    assert len(th.unique(first_actions)) == 6
+    assert agent.policy.action_dist.exploration_matrices.shape[0] == 6
+    agent.save(tmp_path / "sde.zip")
+    loaded = MIAgent.load(tmp_path / "sde.zip")
+    assert loaded.use_sde and loaded.sde_sample_freq == 4 and loaded.trpo.use_sde
+    th.testing.assert_close(loaded.policy.log_std, agent.policy.log_std)
+    obs = chunk.obs[:3].float().numpy()
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], agent.predict(obs, deterministic=True)[0])

@@ -127,6 +127,8 @@ def synthetic_rollouts(
     obs = start_obs
     members_batch = start_obs.shape[:2]
     alive = th.ones(members_batch, dtype=th.bool, device=start_obs.device)
+    if isinstance(policy, ActorCriticPolicy) and policy.use_sde:
+        policy.reset_noise(members_batch.numel())  # gSDE: each rollout its own exploration matrix, held for its steps
     with parametrize.cached():  # the model does not change during a rollout: one spectral normalisation, not one a step
         for step in range(horizon):
             actions = sample_actions(policy, obs.flatten(0, 1).float())
