@@ -26,7 +26,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_mi import MIAgent
-from sb3_mi.dynamics.learned_fns import resolve_env_fns
+from sb3_mi.env_fns import get_env_fns
 from sb3_mi.settings import evaluate, load_hyperparams
 from sb3_mi.trpo import MITRPO
 
@@ -38,7 +38,8 @@ def set_projection(agent: MIAgent, env_id: str, project: str) -> None:
     if project == "off":
         agent.dynamics.project_fn = None
         return
-    project_fn = resolve_env_fns(env_id, agent.reward_fn, agent.termination_fn, agent.transition)[0].project_fn
+    known = get_env_fns(env_id)
+    project_fn = known.project_fn if known is not None else None
     if project_fn is None:
         raise ValueError(f"{env_id} registers no project_fn: --project on has nothing to switch on")
     agent.dynamics.project_fn = project_fn
@@ -85,25 +86,24 @@ def main() -> None:
         set_projection(agent, args.env, args.project)
         agent.reset_dream()
         model, eval_env = make_policy(agent, kind, args.env, args.seed, overrides.get(kind, {}))
-        model._last_obs = agent.dream_env.reset() if kind != "own" else model._last_obs  # type: ignore[assignment]
-        model._last_episode_starts = np.ones(agent.dream_env.num_envs, dtype=bool)
-        if isinstance(model.get_env(), VecNormalize):
-            model._last_obs = model.get_env().normalize_obs(model._last_obs)  # type: ignore[union-attr, arg-type]
+        if kind != "own":  # a new model starts from new dream episodes (reset_dream started the agent's own)
+            start_obs = agent.dream_env.reset()
+            train_env = model.get_env()
+            model._last_obs = train_env.normalize_obs(start_obs) if isinstance(train_env, VecNormalize) else start_obs  # type: ignore[assignment]
+            model._last_episode_starts = np.ones(agent.dream_env.num_envs, dtype=bool)
         row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "policy": kind}
         row.update(
             project_states=agent.dynamics.project_fn is not None, seed=args.seed, hyperparams=overrides.get(kind, {}), curve=[]
         )
-        start, done = time.time(), 0
+        start, done, eval_seed = time.time(), 0, 10_000 + args.seed
         if kind == "own":
-            row["curve"].append(
-                {"dream_steps": 0, "real": evaluate(model, eval_env, args.n_eval_episodes, 10_000 + args.seed)[0]}
-            )
+            row["curve"].append({"dream_steps": 0, "real": evaluate(model, eval_env, args.n_eval_episodes, eval_seed)[0]})
         while done < args.steps:
             agent.dream_env.episode_returns.clear()
             model.learn(args.every, reset_num_timesteps=False)
             done += args.every
             dream_returns = list(agent.dream_env.episode_returns)
-            real, _ = evaluate(model, eval_env, args.n_eval_episodes, 10_000 + args.seed)
+            real, _ = evaluate(model, eval_env, args.n_eval_episodes, eval_seed)
             point = {"dream_steps": done, "real": real, "dream": float(np.mean(dream_returns)) if dream_returns else None}
             row["curve"].append({**point, "seconds": round(time.time() - start, 1)})
             print(f"{kind:5s} {done:8d} dream steps: real {real:9.2f}  dream (training episodes) {point['dream']}", flush=True)
