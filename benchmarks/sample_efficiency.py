@@ -20,12 +20,14 @@ is not bit-identical to an uninterrupted one (the RNG states are not checkpointe
 import argparse
 import ast
 import contextlib
+import fcntl
 import json
 import os
 import platform
 import resource
 import subprocess
 import time
+from collections.abc import Iterator
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -161,41 +163,65 @@ def run_seed(
         print(f"{name}: all {len(budgets)} budgets already in {out}, skipped")
         return 0
     ckpt = (ckpt_dir or out.parent / "ckpt") / f"{env_id}_{algo}_{seed}"
-    meta = json.loads(ckpt.with_suffix(".json").read_text()) if ckpt.with_suffix(".json").is_file() else None
-    model = None
-    if meta is not None and meta["budget"] < todo[0] and meta["hyperparameters"] == config.hyperparams:
-        model = _load(config, ckpt, meta, seed)
-    if model is None:
-        model, start_budget, wall = config.build(seed, verbose=0, device="cpu"), 0, 0.0
-        print(f"{name}: starting; budgets to do: {todo}" + (f" (done: {sorted(done)})" if done else ""))
-    else:
-        start_budget, wall = meta["budget"], meta["wall_time_s"]
-        print(f"{name}: resuming from its checkpoint at {model.num_timesteps} real steps; budgets to do: {todo}")
-    eval_env, appended = config.make_env(seed, eval_env=True), 0
-    for budget in (b for b in budgets if start_budget < b <= todo[-1]):
-        start = time.perf_counter()
-        if budget > model.num_timesteps:
-            model.learn(budget - model.num_timesteps, callback=config.callbacks() or None, reset_num_timesteps=False)
-        wall += time.perf_counter() - start
-        if budget not in done:
+    with _lock(ckpt) as locked:
+        if not locked:
+            print(f"{name}: skipped, another process is running it on {ckpt} (it holds {ckpt.with_suffix('.lock')})")
+            return 0
+        meta = json.loads(ckpt.with_suffix(".json").read_text()) if ckpt.with_suffix(".json").is_file() else None
+        model = None
+        if meta is not None and meta["budget"] < todo[0] and meta["hyperparameters"] == config.hyperparams:
+            model = _load(config, ckpt, meta, seed)
+        if model is None:
+            model, start_budget, wall = config.build(seed, verbose=0, device="cpu"), 0, 0.0
+            print(f"{name}: starting; budgets to do: {todo}" + (f" (done: {sorted(done)})" if done else ""))
+        else:
+            start_budget, wall = meta["budget"], meta["wall_time_s"]
+            print(f"{name}: resuming from its checkpoint at {model.num_timesteps} real steps; budgets to do: {todo}")
+        eval_env, appended = config.make_env(seed, eval_env=True), 0
+        for budget in (b for b in budgets if start_budget < b <= todo[-1]):
             start = time.perf_counter()
-            mean, std = evaluate(model, eval_env, n_eval_episodes, seed + 10_000)
-            row = dict(
-                env=env_id, algo=algo, seed=seed, budget=budget, real_steps=int(model.num_timesteps),
-                mean_return=mean, std_return=std, n_eval_episodes=n_eval_episodes, wall_time_s=round(wall, 2),
-                eval_time_s=round(time.perf_counter() - start, 2), machine=machine_info(), versions=package_versions(),
-                hyperparameters=config.hyperparams, time=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),  # of the process so far
-                timings_s={k: round(v, 1) for k, v in getattr(model, "timings", {}).items()},  # MI: of the last learn call
-            )  # fmt: skip
-            append_row(out, row)
-            appended += 1
-            print(
-                f"{name} budget {budget:>7}: return {mean:9.2f} ± {std:7.2f} ({model.num_timesteps} real steps, {wall:.0f} s)"
-            )
-        meta = dict(budget=budget, real_steps=int(model.num_timesteps), wall_time_s=wall, hyperparameters=config.hyperparams)
-        _save(model, ckpt, meta)
-    return appended
+            if budget > model.num_timesteps:
+                model.learn(budget - model.num_timesteps, callback=config.callbacks() or None, reset_num_timesteps=False)
+            wall += time.perf_counter() - start
+            if budget not in done:
+                start = time.perf_counter()
+                mean, std = evaluate(model, eval_env, n_eval_episodes, seed + 10_000)
+                row = dict(
+                    env=env_id, algo=algo, seed=seed, budget=budget, real_steps=int(model.num_timesteps),
+                    mean_return=mean, std_return=std, n_eval_episodes=n_eval_episodes, wall_time_s=round(wall, 2),
+                    eval_time_s=round(time.perf_counter() - start, 2), machine=machine_info(), versions=package_versions(),
+                    hyperparameters=config.hyperparams, time=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),  # of the process so far
+                    timings_s={k: round(v, 1) for k, v in getattr(model, "timings", {}).items()},  # MI: of the last learn call
+                )  # fmt: skip
+                append_row(out, row)
+                appended += 1
+                print(
+                    f"{name} budget {budget:>7}: return {mean:9.2f} ± {std:7.2f}"
+                    f" ({model.num_timesteps} real steps, {wall:.0f} s)"
+                )
+            real_steps = int(model.num_timesteps)
+            meta = dict(budget=budget, real_steps=real_steps, wall_time_s=wall, hyperparameters=config.hyperparams)
+            _save(model, ckpt, meta)
+        return appended
+
+
+@contextlib.contextmanager
+def _lock(ckpt: Path) -> Iterator[bool]:
+    """
+    Lock a run's checkpoint against a second process (two would resume from each other's stale checkpoints).
+
+    :param ckpt: The checkpoint's path without suffix; the lock is ``<ckpt>.lock``, released when its process ends
+    :return: Yields whether the lock was free (and is now held)
+    """
+    ckpt.parent.mkdir(parents=True, exist_ok=True)
+    with open(ckpt.with_suffix(".lock"), "w") as file:
+        try:
+            fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        yield True
 
 
 def parse_overrides(items: list[str], algos: list[str]) -> dict[str, dict[str, Any]]:

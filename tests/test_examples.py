@@ -11,7 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from report import plot_curves, summary_table, welch_table  # noqa: E402
-from sample_efficiency import git_commit, parse_overrides  # noqa: E402
+from sample_efficiency import _lock, git_commit, parse_overrides, run_seed  # noqa: E402
 
 EVAL = ("--n-eval-episodes", "2")
 
@@ -92,6 +92,19 @@ def test_sample_efficiency_resumes(tmp_path):
     assert "skipped" in stdout and out.read_text().splitlines() == second
     stdout = run("benchmarks/sample_efficiency.py", *common, "--table-only", cwd=tmp_path)
     assert "| mi | " in stdout and "600" in stdout
+
+
+def test_sample_efficiency_locks_its_checkpoint(tmp_path, capsys):
+    ckpt = tmp_path / "ckpt" / "InvertedPendulum-v5_mi_0"
+    with _lock(ckpt) as first:
+        with _lock(ckpt) as second:
+            assert first and not second
+        # A second sweep of the same run skips it instead of resuming from a checkpoint the first is about to replace
+        out = tmp_path / "rows.jsonl"
+        assert run_seed("InvertedPendulum-v5", "mi", 0, [200], out, 2, None, tmp_path / "ckpt") == 0
+        assert "skipped, another process is running it" in capsys.readouterr().out and not out.exists()
+    with _lock(ckpt) as again:
+        assert again
 
 
 def test_report_aggregates_over_seeds(tmp_path):
