@@ -114,11 +114,15 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
     :param disagreement_halt: A dream step whose members' disagreement passes this many times their mean disagreement on
         the real data ends the episode as a termination with the pessimistic reward of ``clip_terminates`` (MOReL's
         unknown-state detector; None: off)
-    :param policy_validation: ME-TRPO's stop (K > 1): every ``validation_freq`` TRPO iterations the deterministic policy's
-        return in each member, from ``n_dream_envs`` fixed real start states, is compared with the last check; if it
-        improved on fewer than ``validation_ratio`` of the members, the epoch's remaining TRPO iterations are skipped
+    :param policy_validation: ME-TRPO's stop (made for K > 1, works with K = 1): every ``validation_freq`` TRPO
+        iterations the deterministic policy's return in each member, from ``n_dream_envs`` fixed real start states, is
+        compared with the last check; if it improved on fewer than ``validation_ratio`` of the members, the epoch's
+        remaining TRPO iterations are skipped
     :param validation_freq: TRPO iterations between two checks of ``policy_validation``
     :param validation_ratio: Share of the members the return must improve on for the TRPO iterations to go on
+    :param validation_revert: Not in ME-TRPO: a failed check of ``policy_validation`` also puts the policy back to its
+        parameters at the last passed check (or the epoch's start), and the epoch's end is checked too
+        (``dream/validation_reverts``)
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -201,6 +205,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         policy_validation: bool = False,
         validation_freq: int = 5,
         validation_ratio: float = 0.7,
+        validation_revert: bool = False,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -264,7 +269,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.disagreement_penalty, self.disagreement_truncate = disagreement_penalty, disagreement_truncate
         self.disagreement_halt = disagreement_halt
         self.policy_validation, self.validation_freq = policy_validation, validation_freq
-        self.validation_ratio = validation_ratio
+        self.validation_ratio, self.validation_revert = validation_ratio, validation_revert
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

@@ -46,7 +46,9 @@ class ModelImitationCallback(BaseCallback):
         if not self.continue_training:
             return
         agent = self.agent
-        if agent.validation_stops(self.iteration % agent.n_policy):  # the policy no longer improves on most members
+        in_epoch = self.iteration % agent.n_policy
+        end = self.iteration > 0 and in_epoch == 0  # the epoch's last TRPO iteration is done
+        if agent.validation_stops(agent.n_policy if end else in_epoch, end):  # it no longer improves on most members
             self.iteration += agent.n_policy - self.iteration % agent.n_policy
         if self.iteration % agent.n_policy == 0:
             if self.epoch % agent.n_epochs == 0:

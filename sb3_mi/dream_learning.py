@@ -56,6 +56,7 @@ class MIDreamLearning(BaseAlgorithm):
     policy_validation: bool
     validation_freq: int
     validation_ratio: float
+    validation_revert: bool
     ent_coef: float
     sigma_min: float
     sigma_max: float
@@ -119,7 +120,7 @@ class MIDreamLearning(BaseAlgorithm):
         if self.policy_validation:
             self.validation = PolicyValidation(
                 self.dynamics, self.validation_freq, self.validation_ratio, self.n_dream_envs, self.dream_horizon,
-                self.trpo_kwargs["gamma"], self.seed,
+                self.trpo_kwargs["gamma"], self.seed, self.validation_revert,
             )  # fmt: skip
 
     def _halt_reward(self) -> Callable[[], float] | None:
@@ -147,12 +148,13 @@ class MIDreamLearning(BaseAlgorithm):
         if self.validation is not None:
             self.validation.begin(self.policy)
 
-    def validation_stops(self, iteration: int) -> bool:
+    def validation_stops(self, iteration: int, end: bool = False) -> bool:
         """
         :param iteration: TRPO iterations done in the dream of the current epoch
+        :param end: The epoch's TRPO iterations are all done (``validation_revert`` checks the epoch's last policy)
         :return: Whether ``policy_validation`` skips the epoch's remaining TRPO iterations now
         """
-        if self.validation is None or not self.validation.stops(self.policy, iteration):
+        if self.validation is None or not self.validation.stops(self.policy, iteration, end):
             return False
         self.logger.record("dream/validation_stops", self.validation.n_stops)
         return True
@@ -181,6 +183,8 @@ class MIDreamLearning(BaseAlgorithm):
         if self.validation is not None:
             self.logger.record("dream/validation_stops", self.validation.n_stops)
             self.logger.record("dream/validation_improved", self.validation.last_improved)
+            if self.validation_revert:
+                self.logger.record("dream/validation_reverts", self.validation.n_reverts)
         self.logger.record("mi/generation", self.generation)
         self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")

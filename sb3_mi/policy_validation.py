@@ -1,6 +1,7 @@
 """
 ME-TRPO's policy validation (Kurutach et al., 2018) for an ensemble dream: the policy's TRPO iterations in the dream go
-on only while its return improves on most members, each member judged on its own from the same real start states.
+on only while its return improves on most members, each member judged on its own from the same real start states
+(and, with ``revert``, a failed check puts the policy back to the last passed one).
 """
 
 import numpy as np
@@ -57,36 +58,63 @@ class PolicyValidation:
     :param horizon: Length of the check's rollouts
     :param gamma: Discount of the check's returns
     :param seed: Seed of the draw of start states
+    :param revert: Not in ME-TRPO: a failed check also puts the policy back to its parameters at the last passed check
+        (or the epoch's start), and the epoch's end is checked too, so an epoch never ends on a policy that the check
+        found worse on most members than the one it started from
     """
 
     def __init__(
-        self, dynamics: DreamDynamics, freq: int, ratio: float, n_starts: int, horizon: int, gamma: float, seed: int | None
+        self,
+        dynamics: DreamDynamics,
+        freq: int,
+        ratio: float,
+        n_starts: int,
+        horizon: int,
+        gamma: float,
+        seed: int | None,
+        revert: bool = False,
     ) -> None:
         self.dynamics, self.freq, self.ratio, self.n_starts = dynamics, freq, ratio, n_starts
-        self.horizon, self.gamma = horizon, gamma
+        self.horizon, self.gamma, self.revert = horizon, gamma, revert
         self.rng = np.random.default_rng(seed)
         self.starts: th.Tensor | None = None
         self.last: th.Tensor | None = None
+        self.passed: dict[str, th.Tensor] | None = None  # revert: the policy's parameters at the last passed check
         self.n_stops = 0  # epochs cut short
+        self.n_reverts = 0  # revert: failed checks that put the policy back
         self.last_improved = float("nan")  # share of the members that improved at the last check
 
     def begin(self, policy: BasePolicy) -> None:
         """A new epoch's dream (a new model): draw the start states and the policy's returns to beat."""
         self.starts = self.dynamics.draw_start_states(self.rng, self.n_starts)
         self.last = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
+        self._keep(policy)
 
-    def stops(self, policy: BasePolicy, iteration: int) -> bool:
+    def _keep(self, policy: BasePolicy) -> None:
+        if self.revert:
+            self.passed = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+
+    def stops(self, policy: BasePolicy, iteration: int, end: bool = False) -> bool:
         """
         :param policy: The policy after ``iteration`` TRPO iterations of the epoch
         :param iteration: TRPO iterations done in the epoch
-        :return: Whether the epoch's remaining iterations are skipped (checked every ``freq`` iterations only)
+        :param end: The epoch's iterations are all done (checked then only with ``revert``)
+        :return: Whether the check failed: the epoch's remaining iterations are skipped (checked every ``freq``
+            iterations only) and, with ``revert``, the policy is back at the last passed check's parameters
         """
-        if iteration == 0 or iteration % self.freq != 0 or self.starts is None or self.last is None:
+        due = iteration % self.freq == 0 or (end and self.revert)
+        if iteration == 0 or not due or self.starts is None or self.last is None:
             return False
         returns = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
         self.last_improved = float((returns > self.last).double().mean())
-        self.last = returns
-        if self.last_improved < self.ratio:
-            self.n_stops += 1
-            return True
-        return False
+        if self.last_improved >= self.ratio:
+            self.last = returns
+            self._keep(policy)
+            return False
+        if self.revert and self.passed is not None:
+            policy.load_state_dict(self.passed)
+            self.n_reverts += 1
+        else:
+            self.last = returns
+        self.n_stops += not end
+        return True

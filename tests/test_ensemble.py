@@ -156,10 +156,46 @@ def test_policy_validation_stops_when_most_members_disagree():
     validation.last = validation.last - 1e9  # beaten everywhere: go on
     assert not validation.stops(agent.policy, 1)
     # in learn: a stop after the first TRPO iteration of each epoch leaves 1 of the n_policy = 4 a generation
-    validation.stops = lambda policy, iteration: iteration >= 1
+    validation.stops = lambda policy, iteration, end: iteration >= 1
     updates = agent.trpo._n_updates
     agent.learn(400, reset_num_timesteps=False)  # two generations
     assert agent.trpo._n_updates - updates == 2
+
+
+def test_validation_revert_puts_the_policy_back():
+    """A failed check with validation_revert restores the parameters of the last passed check, also at an epoch's end."""
+    agent = MIAgent(
+        "MlpPolicy", "Pendulum-v1", seed=0, policy_validation=True, validation_freq=2, validation_revert=True,
+        **{**TINY, "n_policy": 3},
+    )  # fmt: skip
+    agent.learn(200)
+    validation, policy = agent.validation, agent.policy
+    validation.begin(policy)
+    start = {k: v.clone() for k, v in policy.state_dict().items()}
+    with th.no_grad():
+        for parameter in policy.parameters():
+            parameter.add_(1.0)
+    assert not validation.stops(policy, 1)  # not due: nothing checked, nothing restored
+    validation.last = validation.last + 1e9  # not beaten: fail, back to the epoch's start
+    stops, reverts = validation.n_stops, validation.n_reverts
+    assert validation.stops(policy, 2) and (validation.n_stops, validation.n_reverts) == (stops + 1, reverts + 1)
+    assert all(th.equal(v, start[k]) for k, v in policy.state_dict().items())
+    with th.no_grad():
+        policy.log_std.add_(0.5)
+    validation.last = validation.last - 1e12  # beaten: passed, the new parameters are the ones kept
+    assert not validation.stops(policy, 2)
+    kept = {k: v.clone() for k, v in policy.state_dict().items()}
+    with th.no_grad():
+        policy.log_std.add_(0.5)
+    validation.last = validation.last + 1e12
+    assert validation.stops(policy, 3, end=True)  # the epoch's end is checked though 3 is not a multiple of 2
+    assert validation.n_stops == stops + 1 and validation.n_reverts == reverts + 2  # an end is no stop
+    assert all(th.equal(v, kept[k]) for k, v in policy.state_dict().items())
+    # in learn: checks at the due iteration and at every epoch's end
+    calls, check = [], validation.stops
+    validation.stops = lambda policy, iteration, end: calls.append((iteration, end)) or check(policy, iteration, end)
+    agent.learn(200, reset_num_timesteps=False)
+    assert (2, False) in calls and (3, True) in calls
 
 
 def test_policy_validation_survives_save_and_load(tmp_path):
