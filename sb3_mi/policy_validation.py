@@ -102,7 +102,7 @@ class PolicyValidation:
         :return: Whether the check failed: the epoch's remaining iterations are skipped (checked every ``freq``
             iterations only) and, with ``revert``, the policy is back at the last passed check's parameters
         """
-        due = iteration % self.freq == 0 or (end and self.revert)
+        due = self.revert if end else iteration % self.freq == 0
         if iteration == 0 or not due or self.starts is None or self.last is None:
             return False
         returns = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
