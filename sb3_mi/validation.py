@@ -69,6 +69,8 @@ def validate_ensemble_settings(agent: Any) -> None:
         raise ValueError(f"validation_freq must be an integer >= 1, got {agent.validation_freq!r}")
     if not 0.0 <= agent.validation_ratio <= 1.0:
         raise ValueError(f"validation_ratio must be in [0, 1], got {agent.validation_ratio}")
+    if agent.validation_revert and not agent.policy_validation:
+        raise ValueError("validation_revert=True reverts failed checks of policy_validation: set policy_validation=True too")
 
 
 def validate_dream_settings(agent: Any) -> None:

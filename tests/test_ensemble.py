@@ -247,6 +247,8 @@ def test_zoo_settings_take_the_ensemble_keys():
         MIAgent("MlpPolicy", "Pendulum-v1", n_models=2, n_elites=3)
     with pytest.raises(ValueError, match="dream_member"):
         MIAgent("MlpPolicy", "Pendulum-v1", n_models=2, dream_member="best")
+    with pytest.raises(ValueError, match="set policy_validation=True too"):
+        MIAgent("MlpPolicy", "Pendulum-v1", validation_revert=True)
 
 
 def test_hinge_loss_per_member_counts_only_the_rows_that_exist():
