@@ -48,8 +48,8 @@ class ModelImitationCallback(BaseCallback):
         agent = self.agent
         in_epoch = self.iteration % agent.n_policy
         end = self.iteration > 0 and in_epoch == 0  # the epoch's last TRPO iteration is done
-        if agent.validation_stops(agent.n_policy if end else in_epoch, end):  # it no longer improves on most members
-            self.iteration += agent.n_policy - self.iteration % agent.n_policy
+        if agent.validation_stops(agent.n_policy if end else in_epoch, end) and not end:  # no longer improves on most
+            self.iteration += agent.n_policy - in_epoch  # skip the epoch's remaining TRPO iterations
         if self.iteration % agent.n_policy == 0:
             if self.epoch % agent.n_epochs == 0:
                 if agent.generation > 0:

@@ -116,5 +116,6 @@ class PolicyValidation:
             self.n_reverts += 1
         else:
             self.last = returns
-        self.n_stops += not end
+        if not end:  # an epoch's end has no iterations left to skip
+            self.n_stops += 1
         return True
