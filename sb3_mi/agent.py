@@ -123,6 +123,11 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
     :param validation_revert: Not in ME-TRPO: a failed check of ``policy_validation`` also puts the policy back to its
         parameters at the last passed check (or the epoch's start), and the epoch's end is checked too
         (``dream/validation_reverts``)
+    :param keep_best_policy: Not in the paper or ME-TRPO: the checks of ``policy_validation`` (every ``validation_freq``
+        TRPO iterations, and the epoch's end) also select: each epoch ends on the policy with the highest return
+        averaged over the members among its start and its checks (``dream/kept_best``: epochs that ended on an
+        earlier policy). Works with or without ``policy_validation``'s stop
+    :param validation_starts: Real start states of the checks (None: ``n_dream_envs``)
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -206,6 +211,8 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         validation_freq: int = 5,
         validation_ratio: float = 0.7,
         validation_revert: bool = False,
+        keep_best_policy: bool = False,
+        validation_starts: int | None = None,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -270,6 +277,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.disagreement_halt = disagreement_halt
         self.policy_validation, self.validation_freq = policy_validation, validation_freq
         self.validation_ratio, self.validation_revert = validation_ratio, validation_revert
+        self.keep_best_policy, self.validation_starts = keep_best_policy, validation_starts
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

@@ -57,6 +57,8 @@ class MIDreamLearning(BaseAlgorithm):
     validation_freq: int
     validation_ratio: float
     validation_revert: bool
+    keep_best_policy: bool
+    validation_starts: int | None
     ent_coef: float
     sigma_min: float
     sigma_max: float
@@ -117,10 +119,11 @@ class MIDreamLearning(BaseAlgorithm):
         )
         self.policy = self.trpo.policy
         self.validation = None
-        if self.policy_validation:
+        if self.policy_validation or self.keep_best_policy:
             self.validation = PolicyValidation(
-                self.dynamics, self.validation_freq, self.validation_ratio, self.n_dream_envs, self.dream_horizon,
-                self.trpo_kwargs["gamma"], self.seed, self.validation_revert,
+                self.dynamics, self.validation_freq, self.validation_ratio, self.validation_starts or self.n_dream_envs,
+                self.dream_horizon, self.trpo_kwargs["gamma"], self.seed, self.validation_revert,
+                stop=self.policy_validation, keep_best=self.keep_best_policy,
             )  # fmt: skip
 
     def _halt_reward(self) -> Callable[[], float] | None:
@@ -185,6 +188,9 @@ class MIDreamLearning(BaseAlgorithm):
             self.logger.record("dream/validation_improved", self.validation.last_improved)
             if self.validation_revert:
                 self.logger.record("dream/validation_reverts", self.validation.n_reverts)
+            if self.keep_best_policy:
+                self.logger.record("dream/kept_best", self.validation.n_kept)
+                self.logger.record("dream/best_return", self.validation.best_return)
         self.logger.record("mi/generation", self.generation)
         self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")

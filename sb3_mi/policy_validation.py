@@ -1,7 +1,8 @@
 """
 ME-TRPO's policy validation (Kurutach et al., 2018) for an ensemble dream: the policy's TRPO iterations in the dream go
 on only while its return improves on most members, each member judged on its own from the same real start states
-(and, with ``revert``, a failed check puts the policy back to the last passed one).
+(and, with ``revert``, a failed check puts the policy back to the last passed one). With ``keep_best`` the same checks
+select: an epoch ends on the best policy the checks saw in it, its start included.
 """
 
 import numpy as np
@@ -61,6 +62,10 @@ class PolicyValidation:
     :param revert: Not in ME-TRPO: a failed check also puts the policy back to its parameters at the last passed check
         (or the epoch's start), and the epoch's end is checked too, so an epoch never ends on a policy that the check
         found worse on most members than the one it started from
+    :param stop: Whether a failed check skips the epoch's remaining iterations (ME-TRPO's validation); False: the
+        checks only serve ``keep_best``
+    :param keep_best: Not in ME-TRPO: the epoch's end is checked too, and the epoch ends on the policy with the highest
+        return averaged over the members among the epoch's start and its checks (the parameters of the best are kept)
     """
 
     def __init__(
@@ -73,9 +78,13 @@ class PolicyValidation:
         gamma: float,
         seed: int | None,
         revert: bool = False,
+        stop: bool = True,
+        keep_best: bool = False,
     ) -> None:
+        if revert and keep_best:
+            raise ValueError("revert and keep_best both choose the policy an epoch ends on: use one of them")
         self.dynamics, self.freq, self.ratio, self.n_starts = dynamics, freq, ratio, n_starts
-        self.horizon, self.gamma, self.revert = horizon, gamma, revert
+        self.horizon, self.gamma, self.revert, self.stop, self.keep_best = horizon, gamma, revert, stop, keep_best
         self.rng = np.random.default_rng(seed)
         self.starts: th.Tensor | None = None
         self.last: th.Tensor | None = None
@@ -83,29 +92,53 @@ class PolicyValidation:
         self.n_stops = 0  # epochs cut short
         self.n_reverts = 0  # revert: failed checks that put the policy back
         self.last_improved = float("nan")  # share of the members that improved at the last check
+        self.best: dict[str, th.Tensor] | None = None  # keep_best: the parameters of the epoch's best policy so far
+        self.best_return = -float("inf")  # keep_best: its return, averaged over the members
+        self.n_kept = 0  # keep_best: epochs that ended on an earlier policy than their last iterate
+        self.last_returns = th.zeros(0)  # the members' returns of the last policy checked
 
     def begin(self, policy: BasePolicy) -> None:
         """A new epoch's dream (a new model): draw the start states and the policy's returns to beat."""
         self.starts = self.dynamics.draw_start_states(self.rng, self.n_starts)
         self.last = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
         self._keep(policy)
+        if self.keep_best:
+            self.best, self.best_return = _parameters(policy), float(self.last.mean())
 
     def _keep(self, policy: BasePolicy) -> None:
         if self.revert:
-            self.passed = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+            self.passed = _parameters(policy)
+
+    def _select(self, policy: BasePolicy, returns: th.Tensor) -> None:
+        """keep_best: remember the policy if it is the epoch's best so far."""
+        if float(returns.mean()) > self.best_return:
+            self.best, self.best_return = _parameters(policy), float(returns.mean())
+
+    def _load_best(self, policy: BasePolicy) -> None:
+        """keep_best: the epoch ends: put the policy back to the epoch's best, if that is not the policy already."""
+        if self.best is not None and float(self.last_returns.mean()) < self.best_return:
+            policy.load_state_dict(self.best)
+            self.n_kept += 1
 
     def stops(self, policy: BasePolicy, iteration: int, end: bool = False) -> bool:
         """
         :param policy: The policy after ``iteration`` TRPO iterations of the epoch
         :param iteration: TRPO iterations done in the epoch
-        :param end: The epoch's iterations are all done (checked then only with ``revert``)
+        :param end: The epoch's iterations are all done (checked then only with ``revert`` or ``keep_best``)
         :return: Whether the check failed: the epoch's remaining iterations are skipped (checked every ``freq``
-            iterations only) and, with ``revert``, the policy is back at the last passed check's parameters
+            iterations only) and, with ``revert``, the policy is back at the last passed check's parameters. With
+            ``keep_best`` the epoch's end (or a failed check) puts the policy back to the best the checks saw
         """
-        due = self.revert if end else iteration % self.freq == 0
+        due = self.revert or self.keep_best if end else iteration % self.freq == 0
         if iteration == 0 or not due or self.starts is None or self.last is None:
             return False
-        returns = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
+        returns = self.last_returns = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
+        if self.keep_best:
+            self._select(policy, returns)
+            if end or not self.stop:
+                if end:
+                    self._load_best(policy)
+                return False
         self.last_improved = float((returns > self.last).double().mean())
         if self.last_improved >= self.ratio:
             self.last = returns
@@ -116,6 +149,13 @@ class PolicyValidation:
             self.n_reverts += 1
         else:
             self.last = returns
+        if self.keep_best:  # the epoch is cut here: it ends on its best policy
+            self._load_best(policy)
         if not end:  # an epoch's end has no iterations left to skip
             self.n_stops += 1
         return True
+
+
+def _parameters(policy: BasePolicy) -> dict[str, th.Tensor]:
+    """:return: A copy of the policy's parameters and buffers"""
+    return {k: v.detach().clone() for k, v in policy.state_dict().items()}

@@ -71,6 +71,12 @@ def validate_ensemble_settings(agent: Any) -> None:
         raise ValueError(f"validation_ratio must be in [0, 1], got {agent.validation_ratio}")
     if agent.validation_revert and not agent.policy_validation:
         raise ValueError("validation_revert=True reverts failed checks of policy_validation: set policy_validation=True too")
+    if agent.validation_revert and agent.keep_best_policy:
+        raise ValueError(
+            "validation_revert=True and keep_best_policy=True both choose the policy an epoch ends on: set one of them"
+        )
+    if agent.validation_starts is not None and not (isinstance(agent.validation_starts, int) and agent.validation_starts >= 1):
+        raise ValueError(f"validation_starts must be an integer >= 1 or None (n_dream_envs), got {agent.validation_starts!r}")
 
 
 def validate_dream_settings(agent: Any) -> None:

@@ -198,6 +198,42 @@ def test_validation_revert_puts_the_policy_back():
     assert (2, False) in calls and (3, True) in calls
 
 
+def test_keep_best_policy_ends_each_epoch_on_its_best_check(monkeypatch):
+    """keep_best_policy keeps the best policy of the checks (the epoch's start included) and loads it at the end."""
+    import sb3_mi.policy_validation
+
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, keep_best_policy=True, validation_freq=2, **{**TINY, "n_policy": 3})
+    agent.learn(200)
+    validation, policy = agent.validation, agent.policy
+    assert validation is not None and not validation.stop and validation.n_starts == agent.n_dream_envs
+    validation.begin(policy)
+    start = {k: v.clone() for k, v in policy.state_dict().items()}
+    validation.best_return = -2.0  # the epoch's start scored -2
+    scores = iter([-5.0, -1.0, -3.0])  # the next checks' returns: worse than the start, better, worse than that
+    monkeypatch.setattr(sb3_mi.policy_validation, "member_returns", lambda *_: th.tensor([next(scores)], dtype=th.float64))
+    with th.no_grad():
+        policy.log_std.add_(1.0)
+    assert not validation.stops(policy, 1)  # not due: nothing checked
+    assert not validation.stops(policy, 2)  # -5: worse than the start, but never a stop without policy_validation
+    assert not validation.stops(policy, 3, end=True) and validation.n_kept == 0  # -1: the best, the epoch ends on it
+    better = {k: v.clone() for k, v in policy.state_dict().items()}
+    assert not th.equal(better["log_std"], start["log_std"])
+    with th.no_grad():
+        policy.log_std.add_(1.0)
+    assert not validation.stops(policy, 3, end=True) and validation.n_kept == 1  # -3 < -1: back to the best
+    assert all(th.equal(v, better[k]) for k, v in policy.state_dict().items())
+    # in learn: checks at the due iteration and at every epoch's end
+    monkeypatch.undo()
+    calls, check = [], validation.stops
+    validation.stops = lambda policy, iteration, end: calls.append((iteration, end)) or check(policy, iteration, end)
+    agent.learn(200, reset_num_timesteps=False)
+    assert (2, False) in calls and (3, True) in calls and np.isfinite(validation.best_return)
+    with pytest.raises(ValueError, match="set one of them"):
+        MIAgent("MlpPolicy", "Pendulum-v1", policy_validation=True, validation_revert=True, keep_best_policy=True)
+    with pytest.raises(ValueError, match="validation_starts"):
+        MIAgent("MlpPolicy", "Pendulum-v1", keep_best_policy=True, validation_starts=0)
+
+
 def test_policy_validation_survives_save_and_load(tmp_path):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, n_models=2, policy_validation=True, **TINY).learn(200)
     agent.save(tmp_path / "mi")
