@@ -70,7 +70,7 @@ def l2_on_the_same_data(mi_agent: MIAgent, env_id: str, seed: int, kwargs: dict)
     agent.set_logger(configure(None, []))
     for generation in mi_agent.real_data.generations:
         agent.real_data.append(generation)
-        agent.transition.obs_normalizer.update(th.cat([generation.obs, generation.next_obs]))
+        agent.transition.observe(generation.obs, generation.next_obs)
         agent.push_policy()  # only the queue's length matters to the l2 loss: it sets the window of generations
         for _ in range(agent.n_epochs):
             agent.train_transition(agent.n_transition)

@@ -78,6 +78,6 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
             break
     callback.on_rollout_end()
     chunk = agent.real_data.add(agent.generation, *(np.stack(record[key]) for key in record))
-    agent.transition.obs_normalizer.update(th.cat([chunk.obs, chunk.next_obs]))
+    agent.transition.observe(chunk.obs, chunk.next_obs)
     agent.timings["real_collection"] += time.perf_counter() - start
     return continue_training

@@ -18,6 +18,13 @@ from sb3_mi.dynamics.transition import mlp
 REFERENCE = Path(__file__).parent / "data" / "k1_reference.json"
 
 
+def cpu_model() -> str:
+    """:return: The CPU's model name, as /proc/cpuinfo gives it (what benchmarks/sample_efficiency.py records)"""
+    lines = Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []
+    names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
+    return names[0] if names else "unknown"
+
+
 def digest(tensor: th.Tensor) -> str:
     return hashlib.sha256(tensor.detach().cpu().contiguous().numpy().tobytes()).hexdigest()[:16]
 
@@ -28,6 +35,8 @@ def test_one_member_reproduces_the_single_model_bit_for_bit(env_id):
     reference = json.loads(REFERENCE.read_text())
     if reference["torch"] != th.__version__:
         pytest.skip(f"reference written with torch {reference['torch']}; bitwise results differ across versions")
+    if cpu_model() not in reference["cpus"]:
+        pytest.skip(f"no reference for the CPU {cpu_model()!r}: bitwise results differ across CPUs (see {REFERENCE.name})")
     agent = MIAgent("MlpPolicy", env_id, seed=3, n_models=1, **TINY)
     agent.learn(400)
     params = agent.get_parameters()
@@ -36,9 +45,9 @@ def test_one_member_reproduces_the_single_model_bit_for_bit(env_id):
         for name, state in params.items()
         if "optimizer" not in name
         for key, tensor in state.items()
-        if key != "member_error"
+        if key not in ("member_error", "moved")  # buffers 0.2.0 did not have
     }
-    assert digests == reference[env_id]
+    assert digests == reference["cpus"][cpu_model()][env_id]
 
 
 def copy_member(stacked: nn.Sequential, single: nn.Sequential, k: int) -> None:

@@ -179,3 +179,37 @@ def test_constant_and_rarely_moving_dims_train_with_finite_statistics(tiny):
     assert (agent.transition.predict_mean(states, actions)[:, 3] == 3.0).all()
     next_obs, deltas = agent.transition.sample(states[None], actions[None])
     assert (next_obs[..., 3] == 3.0).all() and (deltas[..., 3] == 0.0).all()
+
+
+class EpisodeTarget(gym.ObservationWrapper):
+    """Pendulum with Reacher's kind of target: one more dimension, drawn at each reset, that never changes in an episode."""
+
+    def __init__(self) -> None:
+        super().__init__(gym.make("Pendulum-v1", max_episode_steps=50))
+        low, high = self.env.observation_space.low, self.env.observation_space.high
+        self.observation_space = gym.spaces.Box(np.append(low, -1).astype(np.float32), np.append(high, 1).astype(np.float32))
+        self.target = 0.0
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.target = float(self.np_random.uniform(-1, 1))
+        return self.observation(obs), info
+
+    def observation(self, obs):
+        return np.append(obs, self.target).astype(np.float32)
+
+
+def test_a_dimension_that_never_changes_within_a_transition_is_predicted_unchanged(tiny):
+    """Reacher-v5's target position moves between episodes only: the model keeps it, and the dream never drifts along it."""
+    agent = MIAgent("MlpPolicy", EpisodeTarget(), seed=0, **tiny)  # Pendulum's reward fn
+    agent.learn(400)
+    assert agent.transition.obs_normalizer.varying.tolist() == [1.0] * 4  # it varies across the data...
+    assert agent.transition.varying_dims().tolist() == [1.0, 1.0, 1.0, 0.0]  # ...but never within a transition
+    assert int(agent.dynamics.n_clipped_dims[3]) == 0 and agent.trpo.num_timesteps > 0
+    states, actions = agent.real_data.all_obs()[:64], th.rand(64, 1) * 4 - 2
+    assert th.equal(agent.transition.predict_mean(states, actions)[:, 3], states[:, 3])
+    next_obs, deltas = agent.transition.sample(states[None], actions[None])
+    assert th.equal(next_obs[0, :, 3], states[:, 3].to(next_obs.dtype)) and (deltas[..., 3] == 0.0).all()
+    # a real transition that moves it makes it a moving dimension again
+    agent.transition.observe(states[:1], states[:1] + th.tensor([[0.0, 0.0, 0.0, 0.1]], dtype=states.dtype))
+    assert agent.transition.varying_dims().tolist() == [1.0] * 4

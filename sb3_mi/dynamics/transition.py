@@ -97,6 +97,8 @@ class GaussianTransition(nn.Module):
         self.obs_dim = int(np.prod(observation_space.shape))
         self.act_dim = int(np.prod(action_space.shape))
         self.obs_normalizer = RunningNormalizer(self.obs_dim)
+        # 1.0 for the state dimensions that changed in some real transition (s' != s); with no data yet, all of them
+        self.register_buffer("moved", th.ones(self.obs_dim, dtype=th.float64))
         low, high = (th.as_tensor(bound, dtype=th.float32) for bound in (action_space.low, action_space.high))
         self.register_buffer("action_center", (high + low) / 2)
         self.register_buffer("action_half_range", (high - low) / 2)
@@ -123,6 +125,7 @@ class GaussianTransition(nn.Module):
             if old is not None and name.startswith("net.") and old.dim() == tensor.dim() - 1:
                 state_dict[prefix + name] = old.unsqueeze(0)
         state_dict.setdefault(prefix + "member_error", th.zeros_like(self.member_error))
+        state_dict.setdefault(prefix + "moved", th.ones_like(self.moved))  # 0.3.0 and older: every dimension moves
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def inputs(self, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
@@ -141,9 +144,26 @@ class GaussianTransition(nn.Module):
         log_std = low + 0.5 * (high - low) * (th.tanh(raw_log_std) + 1.0)
         return mean * self.varying_dims(), log_std
 
+    @th.no_grad()
+    def observe(self, obs: th.Tensor, next_obs: th.Tensor) -> None:
+        """
+        Take in new real transitions: the normaliser's moments (of s and s') and which dimensions changed in them.
+
+        :param obs: Real states, (n, obs_dim)
+        :param next_obs: Their real next states
+        """
+        first = bool(self.obs_normalizer.count == 0)
+        self.obs_normalizer.update(th.cat([obs, next_obs]))
+        changed = (next_obs != obs).reshape(-1, self.obs_dim).any(dim=0).to(self.moved)
+        self.moved.copy_(changed if first else th.maximum(self.moved, changed))
+
     def varying_dims(self) -> th.Tensor:
-        """:return: 1.0 for the state dimensions that moved in the real data, 0.0 for the constant ones, float32"""
-        return self.obs_normalizer.varying.float()
+        """
+        :return: 1.0 for the state dimensions that moved in the real data, 0.0 for the others, float32: those constant
+            in all of it (a contact force that is always 0) and those that never changed within a transition, though
+            they differ between episodes (Reacher's target position); the model predicts them unchanged, with no noise
+        """
+        return (self.obs_normalizer.varying * self.moved).float()
 
     def normalized_delta(self, obs: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
         """:return: (s' - s) / sigma_n, the quantity the network models, as float32"""
@@ -177,7 +197,9 @@ class GaussianTransition(nn.Module):
             head and the recomputation of sigma_n
         """
         if "tensors" not in self._inference:  # updated in place by the optimizers and the normaliser: stable identities
-            self._inference["tensors"] = [*self.net.parameters(), *self.net.buffers(), *self.obs_normalizer.buffers()]
+            self._inference["tensors"] = [
+                *self.net.parameters(), *self.net.buffers(), *self.obs_normalizer.buffers(), self.moved,
+            ]  # fmt: skip
         key = tuple(t._version for t in self._inference["tensors"])
         if self._inference.get("key") != key:
             layers: list[Any] = []
