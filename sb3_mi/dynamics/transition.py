@@ -81,6 +81,7 @@ class GaussianTransition(nn.Module):
     action_center: th.Tensor
     action_half_range: th.Tensor
     member_error: th.Tensor
+    moved: th.Tensor
 
     def __init__(
         self,
