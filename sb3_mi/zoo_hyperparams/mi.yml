@@ -127,6 +127,10 @@ Pendulum-v1:
   ent_coef: !!float 1e-5
   dream_initial_fraction: 0.5
 
+# dream_horizon 50 (not in the paper, which does not give the dream's episode length; MIAgent's default is 200):
+# Reacher's real episodes are 50 steps, and a 200-step dream trains the policy on states no real episode reaches.
+# Measured here (seed 0, 2k real steps, sb3-mi 0.4.0): 31,517 of 204,816 dream steps clipped at the data's box with
+# 200 steps, 2,584 with 50. See docs/BENCHMARKS.md ("Reacher-v5").
 Reacher-v5:
   n_timesteps: !!float 5e4
   policy: 'MlpPolicy'
@@ -136,3 +140,4 @@ Reacher-v5:
   n_policy: 50
   horizon: 15
   ent_coef: !!float 1e-5
+  dream_horizon: 50
