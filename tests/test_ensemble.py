@@ -237,6 +237,20 @@ def test_keep_best_policy_ends_each_epoch_on_its_best_check(monkeypatch):
     validation.stops = lambda policy, iteration, end: calls.append((iteration, end)) or check(policy, iteration, end)
     agent.learn(200, reset_num_timesteps=False)
     assert (2, False) in calls and (3, True) in calls and np.isfinite(validation.best_return)
+    # with policy_validation's stop as well: a failed check cuts the epoch, which ends on its best policy
+    agent.policy_validation = True
+    agent._setup_dream(agent.dynamics.reward_fn, agent.dynamics.termination_fn)
+    validation, policy = agent.validation, agent.policy
+    assert validation is not None and validation.stop and validation.keep_best
+    validation.begin(policy)
+    best = {k: v.clone() for k, v in policy.state_dict().items()}
+    with th.no_grad():
+        policy.log_std.add_(1.0)
+    validation.best_return, validation.last = 0.0, th.zeros(1, dtype=th.float64)  # the start's return: 0
+    monkeypatch.setattr(sb3_mi.policy_validation, "member_returns", lambda *_: -th.ones(1, dtype=th.float64))
+    stops = validation.n_stops
+    assert validation.stops(policy, 2) and validation.n_stops == stops + 1 and validation.n_kept == 1
+    assert all(th.equal(v, best[k]) for k, v in policy.state_dict().items())
     with pytest.raises(ValueError, match="set one of them"):
         MIAgent("MlpPolicy", "Pendulum-v1", policy_validation=True, validation_revert=True, keep_best_policy=True)
     with pytest.raises(ValueError, match="validation_starts"):
