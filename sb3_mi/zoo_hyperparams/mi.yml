@@ -116,6 +116,13 @@ HalfCheetah-v5:
 # dream_initial_fraction (not in the paper): half the dream episodes start from real initial states (hanging down), so
 # the policy keeps practising the swing-up. Measured here, seeds 0-2, mean return at 2k / 5k / 10k real steps:
 # -304 / -371 / -579 without it, -406 / -193 / -270 with it (docs/BENCHMARKS.md).
+# keep_best_policy with validation_freq 2 and validation_starts 64, and project_states (sb3-mi 0.4.0; not in the paper):
+# each epoch of TRPO iterations in the dream ends on the best policy of its checks (the deterministic policy's 200-step
+# return from 64 real start states in the dream, every 2 iterations), and dream states are put back on the unit
+# circle, without which the dream scores this policy's swing-ups far below the real env (-797 against -389) and the
+# selection is blind. Measured here, seeds 0, 1, 2, 4 at 2k / 5k / 10k real steps: mean -293 / -174 / -193 (seeds 2
+# and 4 at 20k: -163, -202), where the 0.3.0 entry gave seeds 0, 1, 2 -203 / -221 / -469 at 10k. Issue 9's proof (10
+# seeds to 20k) is not run yet. See docs/BENCHMARKS.md.
 Pendulum-v1:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
@@ -126,6 +133,10 @@ Pendulum-v1:
   horizon: 20
   ent_coef: !!float 1e-5
   dream_initial_fraction: 0.5
+  project_states: true
+  keep_best_policy: true
+  validation_freq: 2
+  validation_starts: 64
 
 # dream_horizon 50 (not in the paper, which does not give the dream's episode length; MIAgent's default is 200):
 # Reacher's real episodes are 50 steps, and a 200-step dream trains the policy on states no real episode reaches.
