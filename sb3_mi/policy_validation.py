@@ -95,7 +95,6 @@ class PolicyValidation:
         self.best: dict[str, th.Tensor] | None = None  # keep_best: the parameters of the epoch's best policy so far
         self.best_return = -float("inf")  # keep_best: its return, averaged over the members
         self.n_kept = 0  # keep_best: epochs that ended on an earlier policy than their last iterate
-        self.last_returns = th.zeros(0)  # the members' returns of the last policy checked
 
     def begin(self, policy: BasePolicy) -> None:
         """A new epoch's dream (a new model): draw the start states and the policy's returns to beat."""
@@ -114,9 +113,9 @@ class PolicyValidation:
         if float(returns.mean()) > self.best_return:
             self.best, self.best_return = _parameters(policy), float(returns.mean())
 
-    def _load_best(self, policy: BasePolicy) -> None:
-        """keep_best: the epoch ends: put the policy back to the epoch's best, if that is not the policy already."""
-        if self.best is not None and float(self.last_returns.mean()) < self.best_return:
+    def _load_best(self, policy: BasePolicy, returns: th.Tensor) -> None:
+        """keep_best: the epoch ends on ``policy`` (its returns checked): put it back to the epoch's best, if worse."""
+        if self.best is not None and float(returns.mean()) < self.best_return:
             policy.load_state_dict(self.best)
             self.n_kept += 1
 
@@ -132,12 +131,13 @@ class PolicyValidation:
         due = self.revert or self.keep_best if end else iteration % self.freq == 0
         if iteration == 0 or not due or self.starts is None or self.last is None:
             return False
-        returns = self.last_returns = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
+        returns = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
         if self.keep_best:
             self._select(policy, returns)
-            if end or not self.stop:
-                if end:
-                    self._load_best(policy)
+            if end:
+                self._load_best(policy, returns)
+                return False
+            if not self.stop:
                 return False
         self.last_improved = float((returns > self.last).double().mean())
         if self.last_improved >= self.ratio:
@@ -150,7 +150,7 @@ class PolicyValidation:
         else:
             self.last = returns
         if self.keep_best:  # the epoch is cut here: it ends on its best policy
-            self._load_best(policy)
+            self._load_best(policy, returns)
         if not end:  # an epoch's end has no iterations left to skip
             self.n_stops += 1
         return True
