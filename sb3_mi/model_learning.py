@@ -3,7 +3,6 @@ The model side of MIAgent's generations: the policy queue Q_pi, the L2 fit after
 model-imitation updates (Algorithm 1, lines 5 and 7-9) and the recovery rule of a non-finite update.
 """
 
-import copy
 import time
 from collections import deque
 from typing import Any
@@ -49,10 +48,12 @@ class MIModelLearning(BaseAlgorithm):
     def queued_policies(self) -> list[ActorCriticPolicy]:
         """:return: The queue Q_pi as policies, oldest first"""
         while len(self._queue_modules) < len(self.policy_queue):
-            if self.policy.use_sde:  # gSDE's sampled matrices hold the graph of log_std, which deepcopy refuses
-                with th.no_grad():
-                    self.policy.reset_noise()
-            self._queue_modules.append(copy.deepcopy(self.policy))
+            # A new policy of the same class, not a deepcopy: gSDE's sampled matrices hold the graph of log_std, which
+            # deepcopy refuses, and resampling them would change the live policy's noise. Its initialisation draws
+            # from a forked generator, so the run's random stream is the same with or without the copy.
+            with th.random.fork_rng(devices=[]):
+                module = type(self.policy)(**self.policy._get_constructor_parameters())
+            self._queue_modules.append(module.to(self.policy.device))
         for module, state in zip(self._queue_modules, self.policy_queue, strict=False):
             module.load_state_dict(state)
             module.set_training_mode(False)

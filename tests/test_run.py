@@ -179,6 +179,20 @@ def test_normalize_policy_obs(tiny, tmp_path):
         MIAgent("MlpPolicy", "Pendulum-v1", normalize_policy_obs=True, policy_kwargs=dict(features_extractor_class=object))
 
 
+def test_queueing_a_gsde_policy_keeps_its_noise_and_the_random_stream(tiny):
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, use_sde=True, sde_sample_freq=4, **tiny)
+    agent.policy.reset_noise()
+    matrix = agent.policy.action_dist.exploration_mat.detach().clone()
+    agent.push_policy()
+    rng = th.random.get_rng_state()
+    queued = agent.queued_policies()[-1]
+    assert th.equal(th.random.get_rng_state(), rng)  # the copy drew nothing from the run's generator
+    assert th.equal(agent.policy.action_dist.exploration_mat, matrix)  # nor resampled the live policy's noise
+    assert queued is not agent.policy and not queued.training
+    for (name, theirs), ours in zip(queued.state_dict().items(), agent.policy.state_dict().values(), strict=True):
+        assert th.equal(theirs, ours), name
+
+
 def test_gsde_in_the_dream_the_real_env_and_the_synthetic_rollouts(tiny, tmp_path):
     from stable_baselines3.common.distributions import StateDependentNoiseDistribution
 
