@@ -120,10 +120,12 @@ def per_seed_table(rows: list[Row]) -> str:
     return "\n\n".join(out)
 
 
-def welch_table(rows: list[Row], reference: str = "mi") -> str:
+def welch_table(rows: list[Row], reference: str = "mi", minus_reference: bool = False) -> str:
     """
     :param rows: Rows of ``load_rows``
     :param reference: The algorithm compared with each other one
+    :param minus_reference: Cells are the other algorithm minus ``reference`` (a screen against a baseline), not
+        ``reference`` minus the other
     :return: A markdown table per env: one line per other algorithm, one column per budget, cells
         ``difference of the means (p)``: ``reference`` minus the other algorithm, and the two-sided p-value of Welch's
         t-test over seeds ("-" where a side has fewer than 2 seeds or both have no spread); "" if ``reference`` has no rows
@@ -135,7 +137,8 @@ def welch_table(rows: list[Row], reference: str = "mi") -> str:
     for env in sorted({env for env, algo in stats if algo == reference}):
         others = sorted(algo for e, algo in stats if e == env and algo != reference)
         budgets = sorted(stats[(env, reference)])
-        lines = [f"{env}: {reference} minus each algorithm, mean over seeds (Welch's t-test p, two-sided)", ""]
+        what = f"each algorithm minus {reference}" if minus_reference else f"{reference} minus each algorithm"
+        lines = [f"{env}: {what}, mean over seeds (Welch's t-test p, two-sided)", ""]
         lines += ["| vs | " + " | ".join(f"{b:,}" for b in budgets) + " |", "|" + "---|" * (len(budgets) + 1)]
         for algo in others:
             cells = []
@@ -147,7 +150,8 @@ def welch_table(rows: list[Row], reference: str = "mi") -> str:
                 a, b = mine["returns"], theirs["returns"]
                 testable = len(a) > 1 and len(b) > 1 and (a.std() > 0 or b.std() > 0)
                 p = f"{scipy_stats.ttest_ind(a, b, equal_var=False).pvalue:.3f}" if testable else "-"
-                cells.append(f"{mine['mean'] - theirs['mean']:+.1f} ({p})")
+                difference = mine["mean"] - theirs["mean"]
+                cells.append(f"{-difference if minus_reference else difference:+.1f} ({p})")
             lines.append(f"| {algo} | " + " | ".join(cells) + " |")
         if others:
             out.append("\n".join(lines))

@@ -151,3 +151,17 @@ def test_diagnose(tmp_path):
     assert [r["generation"] for r in rows] == [0, 1, 2]
     assert all(k in rows[-1] for k in ("model_err_fresh_1", "model_err_fitted_k", "gap_dream", "ppo_grad_share"))
     assert png.stat().st_size > 1000
+
+
+def test_lever_screen_runs_each_lever_beside_the_entry_once(tmp_path):
+    args = ["--envs", "Pendulum-v1", "--levers", "l2_queue", "--seeds", "0", "--budgets", "200", "400", "--tiny"]
+    args += ["--out-dir", str(tmp_path / "screen"), "--gap-args=--horizons 5 --n-starts 3"]
+    stdout = run("lever_screen.py", *args, cwd=tmp_path)
+    assert "done: Pendulum-v1 entry 0" in stdout and "done: Pendulum-v1 l2_queue 0" in stdout
+    for lever in ("entry", "l2_queue"):
+        rows = [json.loads(line) for line in (tmp_path / "screen" / "Pendulum-v1" / f"{lever}.jsonl").read_text().splitlines()]
+        assert [row["budget"] for row in rows] == [200, 400]
+    assert rows[0]["hyperparameters"]["l2_data"] == "queue"
+    assert "| l2_queue |" in stdout and "each algorithm minus entry" in stdout and "dream gap" in stdout
+    run("lever_screen.py", *args, cwd=tmp_path)  # everything is done: nothing runs again, no gap is measured twice
+    assert len((tmp_path / "screen" / "dream_gap.jsonl").read_text().splitlines()) == 2

@@ -1,0 +1,151 @@
+"""
+The lever screen of the locomotion issue: each lever alone against mi.yml's entry, the same envs, seeds and real-step
+budgets, the runs side by side (``--workers``, one a core), then the dream gap of every run's last checkpoint (does the
+lever make the dream tell the truth?), and a table per env of each lever against the entry (Welch's t-test)::
+
+    python benchmarks/lever_screen.py --envs HalfCheetah-v5 Hopper-v5 --seeds 0 1 2 --budgets 10000 20000 30000
+    python benchmarks/lever_screen.py --envs HalfCheetah-v5 Hopper-v5 --report
+
+A lever is a set of MIAgent keywords (``key=value``, as ``--hyperparams`` takes them) laid over the env's mi.yml
+entry; ``--levers`` picks some, ``LEVERS`` lists them with where each comes from. Rows go to
+``<out-dir>/<env>/<lever>.jsonl`` (the rows of ``benchmarks/sample_efficiency.py``), checkpoints to
+``<out-dir>/<env>/ckpt/<lever>/``, dream gaps to ``<out-dir>/dream_gap.jsonl``. Every run resumes where it stopped
+(``sample_efficiency.run_seed``) and a run that another process holds is skipped, so the screen can be stopped and
+started again, or started from two shells at once. Jobs are ordered seed first: an interrupted screen has every lever
+on the same seeds.
+"""
+
+import argparse
+import shlex
+import subprocess
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from report import load_rows, summary_table, welch_table
+from sample_efficiency import parse_overrides, run_seed
+
+from sb3_mi.settings import TINY
+
+BENCHMARKS = Path(__file__).resolve().parent
+
+LEVERS: dict[str, str] = {
+    # mi.yml's entry, unchanged: the baseline of every comparison
+    "entry": "",
+    # ME-TRPO / MBPO: five members, a random one for each env and step of the dream (13 rollouts per member and
+    # queued policy: an update costs what one model's 64 did)
+    "ensemble": "n_models=5 model_batch_size=13 dream_member=random",
+    # ... and ME-TRPO's stop: TRPO in the dream ends when the policy improves in fewer than 70% of the members
+    "ensemble_validation": "n_models=5 model_batch_size=13 dream_member=random policy_validation=True",
+    # Real data per generation, the table's N, n_transition and n_policy a generation (SLBO collects 10,000 a stage)
+    "real_4000": "n_real_steps=4000",
+    "real_10000": "n_real_steps=10000",
+    # The l2 term on the last q generations, Algorithm 1 line 8 read literally (MIAgent's default: all real data)
+    "l2_queue": "l2_data=queue",
+    # What lifted the zoo's TRPO on HalfCheetah (trpo.yml): normalised observations and rewards (in the dream),
+    # target_kl 0.04, 20 critic updates, 25 CG steps
+    "zoo_trpo": "normalize_policy_obs=True normalize_dream_reward=True target_kl=0.04 n_critic_updates=20 cg_max_steps=25",
+    # SLBO: every dream episode starts at a real initial state and lasts 500 steps
+    "slbo_starts": "dream_initial_fraction=1.0 dream_horizon=500",
+    # MBPO: short rollouts branched from any real state (TRPO bootstraps the value at the cut, a truncation)
+    "mbpo_branches": "dream_horizon=5",
+}
+
+
+def lever_overrides(lever: str, tiny: bool = False) -> dict[str, Any]:
+    """:return: The MIAgent keywords of ``lever`` (after the tiny settings of smoke tests, if ``tiny``)"""
+    if lever not in LEVERS:
+        raise SystemExit(f"unknown lever {lever!r}; the levers are {', '.join(LEVERS)}")
+    return {**(TINY["mi"] if tiny else {}), **parse_overrides(LEVERS[lever].split(), ["mi"])["mi"]}
+
+
+def run_job(env_id: str, lever: str, seed: int, budgets: list[int], out_dir: Path, tiny: bool, gap: list[str]) -> None:
+    """Learn one (env, lever, seed) up to each budget, then measure the dream gap of its last checkpoint once."""
+    import torch as th
+
+    th.set_num_threads(1)
+    out, ckpt_dir = out_dir / env_id / f"{lever}.jsonl", out_dir / env_id / "ckpt" / lever
+    run_seed(env_id, "mi", seed, budgets, out, overrides=lever_overrides(lever, tiny), ckpt_dir=ckpt_dir)
+    ckpt = ckpt_dir / f"{env_id}_mi_{seed}"
+    last = max((r for r in load_rows(out) if int(r["seed"]) == seed), key=lambda r: r["budget"], default=None)
+    if last is None or last["budget"] != max(budgets):
+        return  # another process holds this run
+    gaps = load_rows(out_dir / "dream_gap.jsonl")
+    if any(g["checkpoint"] == str(ckpt) and g["real_steps"] == last["real_steps"] for g in gaps):
+        return
+    command = [sys.executable, str(BENCHMARKS / "dream_gap.py"), "--checkpoint", str(ckpt), "--env", env_id]
+    command += ["--seed", str(seed), "--out", str(out_dir / "dream_gap.jsonl"), *gap]
+    subprocess.run(command, check=True)
+
+
+def gap_table(out_dir: Path, env_id: str) -> str:
+    """
+    :return: A markdown table of the dream gaps of one env's last checkpoints: per lever, the mean over seeds of the
+        dream's and the real return and their correlation over start states, at the longest horizon measured
+    """
+    by_lever: dict[str, list[dict[str, Any]]] = {}
+    for row in load_rows(out_dir / "dream_gap.jsonl"):
+        if row["env"] == env_id:
+            by_lever.setdefault(Path(row["checkpoint"]).parent.name, []).append(row)
+    if not by_lever:
+        return ""
+    lines = [f"{env_id}: dream gap of each run's last checkpoint (mean over seeds; the policy deterministic)", ""]
+    lines += ["| lever | seeds | real steps | H | real | dream | correlation |", "|---|---|---|---|---|---|---|"]
+    for lever in (name for name in LEVERS if name in by_lever):
+        rows = by_lever[lever]
+        horizon = max(rows[0]["horizons"], key=int)
+        cells = [[row["horizons"][horizon][key] for row in rows] for key in ("real_mean", "dream_mean", "correlation")]
+        real, dream, corr = (sum(values) / len(values) for values in cells)
+        steps = "/".join(map(str, sorted({row["real_steps"] for row in rows})))
+        lines.append(f"| {lever} | {len(rows)} | {steps} | {horizon} | {real:.1f} | {dream:.1f} | {corr:.2f} |")
+    return "\n".join(lines)
+
+
+def report(out_dir: Path, envs: list[str], levers: list[str]) -> None:
+    """Print, per env, each lever's returns over seeds, each lever minus the entry (Welch), and the dream gaps."""
+    for env_id in envs:
+        rows = []
+        for lever in levers:
+            rows += [{**row, "algo": lever} for row in load_rows(out_dir / env_id / f"{lever}.jsonl") if row["env"] == env_id]
+        if not rows:
+            print(f"{env_id}: no rows in {out_dir / env_id}")
+            continue
+        print(summary_table(rows))
+        if welch := welch_table(rows, reference="entry", minus_reference=True):
+            print("\n" + welch)
+        if gaps := gap_table(out_dir, env_id):
+            print("\n" + gaps)
+        print()
+
+
+def main(argv: list[str] | None = None) -> None:
+    formatter = type("Formatter", (argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter), {})
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=formatter)
+    parser.add_argument("--envs", nargs="+", default=["HalfCheetah-v5", "Hopper-v5"], help="gymnasium ids")
+    parser.add_argument("--levers", nargs="+", default=list(LEVERS), help="levers to run (the entry is always in)")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="run seeds")
+    parser.add_argument("--budgets", nargs="+", type=int, default=[10000, 20000, 30000], help="real steps")
+    parser.add_argument("--workers", type=int, default=2, help="runs side by side (one torch thread each)")
+    parser.add_argument("--out-dir", type=Path, default=BENCHMARKS / "results" / "screen", help="rows and checkpoints")
+    parser.add_argument("--gap-args", default="--horizons 20 200", help="arguments of dream_gap.py, one string")
+    parser.add_argument("--tiny", action="store_true", help="tiny networks and updates (smoke tests, not results)")
+    parser.add_argument("--report", action="store_true", help="only print the tables of what has run")
+    args = parser.parse_args(argv)
+    levers = ["entry", *(lever for lever in args.levers if lever != "entry")]
+    for lever in levers:
+        lever_overrides(lever)  # an unknown lever stops the screen before it starts
+    if not args.report:
+        jobs = [(env, lever, seed) for seed in args.seeds for env in args.envs for lever in levers]
+        gap_args = shlex.split(args.gap_args)
+        with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(run_job, *job, args.budgets, args.out_dir, args.tiny, gap_args) for job in jobs]
+            for job, future in zip(jobs, futures, strict=True):
+                future.result()
+                print(f"done: {' '.join(map(str, job))}", flush=True)
+    report(args.out_dir, args.envs, levers)
+
+
+if __name__ == "__main__":
+    main()
