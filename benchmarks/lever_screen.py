@@ -112,8 +112,8 @@ def report(out_dir: Path, envs: list[str], levers: list[str]) -> None:
         if not rows:
             print(f"{env_id}: no rows in {out_dir / env_id}")
             continue
-        print(summary_table(rows))
-        if welch := welch_table(rows, reference="entry", minus_reference=True):
+        print(summary_table(rows, order=levers))
+        if welch := welch_table(rows, reference="entry", minus_reference=True, order=levers):
             print("\n" + welch)
         if gaps := gap_table(out_dir, env_id):
             print("\n" + gaps)

@@ -4,11 +4,12 @@ The benchmarks' JSON-lines files: appending a row, and tables and learning curve
 
 Each row is one evaluation of one run: ``env``, ``algo``, ``seed``, ``budget`` (the requested real-step budget),
 ``real_steps`` (the real env steps actually taken), ``mean_return``, ``std_return``, ... Results are aggregated over
-seeds: the mean over seeds of each seed's evaluated mean return, its std over seeds, and the min-max band.
+seeds: the mean over seeds of each seed's evaluated mean return, its std over seeds (population, ddof 0), and the min-max band.
 """
 
 import json
 from collections import defaultdict
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -76,9 +77,16 @@ def aggregate(rows: list[Row]) -> dict[tuple[str, str], dict[int, dict[str, Any]
     return result
 
 
-def summary_table(rows: list[Row]) -> str:
+def ordered(algos: Iterable[str], order: list[str] | None = None) -> list[str]:
+    """:return: ``algos`` in the order of ``order``, then the others sorted by name (all sorted if ``order`` is None)"""
+    rank = {algo: i for i, algo in enumerate(order or [])}
+    return sorted(algos, key=lambda algo: (rank.get(algo, len(rank)), algo))
+
+
+def summary_table(rows: list[Row], order: list[str] | None = None) -> str:
     """
     :param rows: Rows of ``load_rows``
+    :param order: The algorithms' lines in this order (default: sorted by name; algorithms not in it follow, sorted)
     :return: A markdown table per env: one line per algorithm, one column per budget, cells
         ``mean ± std (n)`` of the evaluated return over the n seeds, and the mean wall time of a run at the last budget
     """
@@ -87,7 +95,7 @@ def summary_table(rows: list[Row]) -> str:
         return "(no results)"
     out = []
     for env in sorted({env for env, _ in stats}):
-        algos = sorted(algo for e, algo in stats if e == env)
+        algos = ordered((algo for e, algo in stats if e == env), order)
         budgets = sorted({b for e, algo in stats if e == env for b in stats[(e, algo)]})
         header = ["algo", *(f"{b:,}" for b in budgets), "wall time (s)"]
         lines = [f"{env}: mean ± std of the deterministic return over seeds (n seeds), columns = real-step budget", ""]
@@ -120,12 +128,13 @@ def per_seed_table(rows: list[Row]) -> str:
     return "\n\n".join(out)
 
 
-def welch_table(rows: list[Row], reference: str = "mi", minus_reference: bool = False) -> str:
+def welch_table(rows: list[Row], reference: str = "mi", minus_reference: bool = False, order: list[str] | None = None) -> str:
     """
     :param rows: Rows of ``load_rows``
     :param reference: The algorithm compared with each other one
     :param minus_reference: Cells are the other algorithm minus ``reference`` (a screen against a baseline), not
         ``reference`` minus the other
+    :param order: The algorithms' lines in this order (see ``ordered``)
     :return: A markdown table per env: one line per other algorithm, one column per budget, cells
         ``difference of the means (p)``: ``reference`` minus the other algorithm, and the two-sided p-value of Welch's
         t-test over seeds ("-" where a side has fewer than 2 seeds or both have no spread); "" if ``reference`` has no rows
@@ -135,7 +144,7 @@ def welch_table(rows: list[Row], reference: str = "mi", minus_reference: bool = 
     stats = aggregate(rows)
     out = []
     for env in sorted({env for env, algo in stats if algo == reference}):
-        others = sorted(algo for e, algo in stats if e == env and algo != reference)
+        others = ordered((algo for e, algo in stats if e == env and algo != reference), order)
         budgets = sorted(stats[(env, reference)])
         what = f"each algorithm minus {reference}" if minus_reference else f"{reference} minus each algorithm"
         lines = [f"{env}: {what}, mean over seeds (Welch's t-test p, two-sided)", ""]
