@@ -6,6 +6,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 import sb3_mi
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -165,3 +167,37 @@ def test_lever_screen_runs_each_lever_beside_the_entry_once(tmp_path):
     assert "| l2_queue |" in stdout and "each algorithm minus entry" in stdout and "dream gap" in stdout
     run("lever_screen.py", *args, cwd=tmp_path)  # everything is done: nothing runs again, no gap is measured twice
     assert len((tmp_path / "screen" / "dream_gap.jsonl").read_text().splitlines()) == 2
+
+
+def test_generation_returns_count_the_episodes_that_began_and_ended_in_a_generation(tmp_path):
+    import torch as th
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from generation_returns import generation_returns
+
+    from sb3_mi.data import Generation, RealTransitions, steps_to_end
+
+    def chunk(index: int, starts: list[bool], ends: list[bool], terminated: list[bool]) -> Generation:
+        n = len(starts)
+        rewards = th.arange(1.0, n + 1) * 10**index  # 1, 2, 3, ... in the first chunk, 10, 20, ... in the second
+        obs = th.zeros(n, 3)
+        return Generation(index, obs, th.zeros(n, 1), rewards, obs, th.tensor(terminated),
+                          th.as_tensor(steps_to_end(np.array(ends))), th.tensor(starts))  # fmt: skip
+
+    data = RealTransitions()
+    # steps 0-1 end an episode begun before (left out), 2-4 a whole one at the time limit of 3, 5-6 cut by the chunk
+    data.append(chunk(0, [0, 0, 1, 0, 0, 1, 0], [0, 1, 0, 0, 1, 0, 1], [0] * 7))
+    # a terminated episode of 2 steps, then one of 3 at the time limit
+    data.append(chunk(1, [1, 0, 1, 0, 0], [0, 1, 0, 0, 1], [0, 1, 0, 0, 0]))
+    assert generation_returns(data, max_episode_steps=3) == [[3.0 + 4.0 + 5.0], [10.0 + 20.0, 30.0 + 40.0 + 50.0]]
+    assert generation_returns(data, max_episode_steps=None) == [[], [30.0]]
+
+
+def test_generation_returns_of_a_checkpoint(tmp_path):
+    tiny_checkpoint(tmp_path, "Pendulum-v1")
+    out, png = tmp_path / "returns.jsonl", tmp_path / "returns.png"
+    args = ["--env", "Pendulum-v1", "--checkpoints", str(tmp_path / "ckpt"), "--out", str(out), "--plot", str(png)]
+    stdout = run("generation_returns.py", *args, cwd=tmp_path)
+    row = json.loads(out.read_text())
+    assert row["real_steps"] == [200] and len(row["returns"][0]) == 1 and "ckpt: " in stdout  # one 200-step episode
+    assert -16.3 * 200 <= row["returns"][0][0] <= 0 and png.stat().st_size > 10_000
