@@ -121,8 +121,8 @@ HalfCheetah-v5:
 # return from 64 real start states in the dream, every 2 iterations), and dream states are put back on the unit
 # circle, without which the dream scores this policy's swing-ups far below the real env (-797 against -389) and the
 # selection is blind. Measured here, seeds 0, 1, 2, 4 at 2k / 5k / 10k real steps: mean -293 / -174 / -193 (seeds 2
-# and 4 at 20k: -163, -202), where the 0.3.0 entry gave seeds 0, 1, 2 -203 / -221 / -469 at 10k. Issue 9's proof (10
-# seeds to 20k) is not run yet. See docs/BENCHMARKS.md.
+# and 4 at 20k: -163, -202), where the 0.3.0 entry gave seeds 0, 1, 2 -203 / -221 / -469 at 10k. On 8 seeds to 20k
+# (0-6, 8) it misses issue 9's bar: mean -206 at 10k, -253 at 20k, seed 6 -654 at 20k. See docs/BENCHMARKS.md.
 Pendulum-v1:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
