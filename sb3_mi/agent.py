@@ -127,6 +127,10 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         TRPO iterations, and the epoch's end) also select: each epoch ends on the policy with the highest return
         averaged over the members among its start and its checks (``dream/kept_best``: epochs that ended on an
         earlier policy). Works with or without ``policy_validation``'s stop
+    :param keep_generation_start: Not in the paper or ME-TRPO: with ``keep_best_policy``, the policy a generation
+        started from (the one that collected its real data) is a candidate of each later epoch's selection too, scored
+        in that epoch's model, so a generation does not end on a policy its last model finds worse than its start
+        (``dream/generation_start_best``: epochs in which it was the best candidate)
     :param validation_starts: Real start states of the checks (None: ``n_dream_envs``)
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
@@ -212,6 +216,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         validation_ratio: float = 0.7,
         validation_revert: bool = False,
         keep_best_policy: bool = False,
+        keep_generation_start: bool = False,
         validation_starts: int | None = None,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
@@ -278,6 +283,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.policy_validation, self.validation_freq = policy_validation, validation_freq
         self.validation_ratio, self.validation_revert = validation_ratio, validation_revert
         self.keep_best_policy, self.validation_starts = keep_best_policy, validation_starts
+        self.keep_generation_start = keep_generation_start
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

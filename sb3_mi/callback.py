@@ -70,7 +70,7 @@ class ModelImitationCallback(BaseCallback):
                 agent.sync_policy_normalization()  # normalize_policy_obs: the pushed copy keeps the statistics it used
                 agent.fit_transition()
             agent.train_transition(agent.n_transition)  # lines 7-9
-            agent.reset_dream()
+            agent.reset_dream(new_generation=self.epoch == 0)
             self.epoch += 1
         self.iteration += 1
         self.n_iterations += 1

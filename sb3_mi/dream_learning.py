@@ -58,6 +58,7 @@ class MIDreamLearning(BaseAlgorithm):
     validation_ratio: float
     validation_revert: bool
     keep_best_policy: bool
+    keep_generation_start: bool
     validation_starts: int | None
     ent_coef: float
     sigma_min: float
@@ -124,6 +125,7 @@ class MIDreamLearning(BaseAlgorithm):
                 self.dynamics, self.validation_freq, self.validation_ratio, self.validation_starts or self.n_dream_envs,
                 self.dream_horizon, self.trpo_kwargs["gamma"], self.seed, self.validation_revert,
                 stop=self.policy_validation, keep_best=self.keep_best_policy,
+                keep_generation_start=self.keep_generation_start,
             )  # fmt: skip
 
     def _halt_reward(self) -> Callable[[], float] | None:
@@ -137,8 +139,12 @@ class MIDreamLearning(BaseAlgorithm):
         if self.normalize_policy_obs:
             sync_policy_normalization(self.policy, self.transition.obs_normalizer)
 
-    def reset_dream(self) -> None:
-        """Start fresh dream episodes from real states, so the policy's next rollouts come from the current model."""
+    def reset_dream(self, new_generation: bool = False) -> None:
+        """
+        Start fresh dream episodes from real states, so the policy's next rollouts come from the current model.
+
+        :param new_generation: This is the first epoch of a generation (the policy is the one that collected its data)
+        """
         trpo_env = self.trpo.get_env()  # the dream, or normalize_dream_reward's VecNormalize over it (its returns restart)
         assert trpo_env is not None
         start_obs = trpo_env.reset()
@@ -149,7 +155,7 @@ class MIDreamLearning(BaseAlgorithm):
             obs, actions, _ = self.real_data.sample_transitions(min(2000, len(self.real_data)))
             self.logger.record("dream/disagreement_on_data", self.dynamics.measure_disagreement(obs, actions))
         if self.validation is not None:
-            self.validation.begin(self.policy)
+            self.validation.begin(self.policy, new_generation)
 
     def validation_stops(self, iteration: int, end: bool = False) -> bool:
         """
@@ -191,6 +197,8 @@ class MIDreamLearning(BaseAlgorithm):
             if self.keep_best_policy:
                 self.logger.record("dream/kept_best", self.validation.n_kept)
                 self.logger.record("dream/best_return", self.validation.best_return)
+            if self.keep_generation_start:
+                self.logger.record("dream/generation_start_best", self.validation.n_generation_start_best)
         self.logger.record("mi/generation", self.generation)
         self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")

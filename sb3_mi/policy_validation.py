@@ -2,7 +2,8 @@
 ME-TRPO's policy validation (Kurutach et al., 2018) for an ensemble dream: the policy's TRPO iterations in the dream go
 on only while its return improves on most members, each member judged on its own from the same real start states
 (and, with ``revert``, a failed check puts the policy back to the last passed one). With ``keep_best`` the same checks
-select: an epoch ends on the best policy the checks saw in it, its start included.
+select: an epoch ends on the best policy the checks saw in it, its start included (and, with ``keep_generation_start``,
+the policy the generation started from, scored in each later epoch's model).
 """
 
 import numpy as np
@@ -66,6 +67,9 @@ class PolicyValidation:
         checks only serve ``keep_best``
     :param keep_best: Not in ME-TRPO: the epoch's end is checked too, and the epoch ends on the policy with the highest
         return averaged over the members among the epoch's start and its checks (the parameters of the best are kept)
+    :param keep_generation_start: With ``keep_best``: the policy a generation started from (the one that collected its
+        real data) is a candidate of every later epoch of the generation too, scored in that epoch's model, so a
+        generation does not end on a policy that its last model finds worse than its start
     """
 
     def __init__(
@@ -80,11 +84,15 @@ class PolicyValidation:
         revert: bool = False,
         stop: bool = True,
         keep_best: bool = False,
+        keep_generation_start: bool = False,
     ) -> None:
         if revert and keep_best:
             raise ValueError("revert and keep_best both choose the policy an epoch ends on: use one of them")
+        if keep_generation_start and not keep_best:
+            raise ValueError("keep_generation_start adds a candidate to keep_best's selection: set keep_best too")
         self.dynamics, self.freq, self.ratio, self.n_starts = dynamics, freq, ratio, n_starts
         self.horizon, self.gamma, self.revert, self.stop, self.keep_best = horizon, gamma, revert, stop, keep_best
+        self.keep_generation_start = keep_generation_start
         self.rng = np.random.default_rng(seed)
         self.starts: th.Tensor | None = None
         self.last: th.Tensor | None = None
@@ -95,14 +103,33 @@ class PolicyValidation:
         self.best: dict[str, th.Tensor] | None = None  # keep_best: the parameters of the epoch's best policy so far
         self.best_return = -float("inf")  # keep_best: its return, averaged over the members
         self.n_kept = 0  # keep_best: epochs that ended on an earlier policy than their last iterate
+        self.generation_start: dict[str, th.Tensor] | None = None  # keep_generation_start: the generation's first policy
+        self.n_generation_start_best = 0  # keep_generation_start: later epochs whose start was beaten by it
 
-    def begin(self, policy: BasePolicy) -> None:
-        """A new epoch's dream (a new model): draw the start states and the policy's returns to beat."""
+    def begin(self, policy: BasePolicy, new_generation: bool = False) -> None:
+        """
+        A new epoch's dream (a new model): draw the start states and the policy's returns to beat.
+
+        :param policy: The policy at the epoch's start
+        :param new_generation: This is a generation's first epoch (``policy`` collected the generation's real data)
+        """
         self.starts = self.dynamics.draw_start_states(self.rng, self.n_starts)
         self.last = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
         self._keep(policy)
         if self.keep_best:
             self.best, self.best_return = _parameters(policy), float(self.last.mean())
+        if not self.keep_generation_start:
+            return
+        if new_generation:
+            self.generation_start = self.best
+        elif self.generation_start is not None:  # the generation's start, scored in this epoch's model
+            current = _parameters(policy)
+            policy.load_state_dict(self.generation_start)
+            start_return = float(member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma).mean())
+            policy.load_state_dict(current)
+            if start_return > self.best_return:
+                self.best, self.best_return = self.generation_start, start_return
+                self.n_generation_start_best += 1
 
     def _keep(self, policy: BasePolicy) -> None:
         if self.revert:

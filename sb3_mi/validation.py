@@ -75,6 +75,8 @@ def validate_ensemble_settings(agent: Any) -> None:
         raise ValueError(
             "validation_revert=True and keep_best_policy=True both choose the policy an epoch ends on: set one of them"
         )
+    if agent.keep_generation_start and not agent.keep_best_policy:
+        raise ValueError("keep_generation_start=True adds a candidate to keep_best_policy's selection: set it True too")
     if agent.validation_starts is not None and not (isinstance(agent.validation_starts, int) and agent.validation_starts >= 1):
         raise ValueError(f"validation_starts must be an integer >= 1 or None (n_dream_envs), got {agent.validation_starts!r}")
 

@@ -257,6 +257,43 @@ def test_keep_best_policy_ends_each_epoch_on_its_best_check(monkeypatch):
         MIAgent("MlpPolicy", "Pendulum-v1", keep_best_policy=True, validation_starts=0)
 
 
+def test_keep_generation_start_is_a_candidate_of_the_generations_later_epochs(monkeypatch):
+    """keep_generation_start scores the generation's first policy in each later epoch's model; it wins if it is best."""
+    import sb3_mi.policy_validation
+
+    kwargs = dict(keep_best_policy=True, keep_generation_start=True, validation_freq=2)
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **kwargs, **{**TINY, "n_policy": 3, "n_epochs": 2})
+    calls, begin = [], agent.validation.begin
+    agent.validation.begin = lambda policy, new_generation=False: calls.append(new_generation) or begin(policy, new_generation)
+    agent.learn(400)  # two generations of two epochs: the first epoch of each is a generation's first
+    assert calls == [True, False, True, False]
+    validation, policy = agent.validation, agent.policy
+
+    def parameters() -> dict[str, th.Tensor]:
+        return {k: v.clone() for k, v in policy.state_dict().items()}
+
+    def same(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> bool:
+        return all(th.equal(a[k], b[k]) for k in a)
+
+    scores = iter([-2.0, -4.0, -1.0, -3.0, 0.0, -1.0])
+    monkeypatch.setattr(sb3_mi.policy_validation, "member_returns", lambda *_: th.tensor([next(scores)], dtype=th.float64))
+    start = parameters()
+    validation.begin(policy, new_generation=True)  # the generation's start scores -2 in its first model
+    assert validation.best_return == -2.0 and same(validation.generation_start, start)
+    with th.no_grad():
+        policy.log_std.add_(1.0)  # TRPO moved the policy
+    moved, kept, won = parameters(), validation.n_kept, validation.n_generation_start_best
+    validation.begin(policy)  # the next epoch's model: the policy scores -4, the generation's start -1
+    assert validation.best_return == -1.0 and validation.n_generation_start_best == won + 1
+    assert same(parameters(), moved)  # scoring the start leaves the policy where TRPO put it
+    assert not validation.stops(policy, 3, end=True)  # the epoch's last iterate: -3, worse than the start's -1
+    assert same(parameters(), start) and validation.n_kept == kept + 1
+    validation.begin(policy)  # a policy that scores 0 beats the generation's start at -1: it stays the best
+    assert validation.best_return == 0.0 and validation.n_generation_start_best == won + 1
+    with pytest.raises(ValueError, match="keep_generation_start"):
+        MIAgent("MlpPolicy", "Pendulum-v1", keep_generation_start=True)
+
+
 def test_policy_validation_survives_save_and_load(tmp_path):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, n_models=2, policy_validation=True, **TINY).learn(200)
     agent.save(tmp_path / "mi")
