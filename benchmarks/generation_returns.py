@@ -82,8 +82,9 @@ def main(argv: list[str] | None = None) -> None:
         returns = generation_returns(data, max_steps)
         steps = np.cumsum([len(chunk) for chunk in data.generations]).tolist()
         kept = [(s, float(np.mean(r))) for s, r in zip(steps, returns, strict=True) if r]
-        curves[ckpt.name] = ([s for s, _ in kept], [m for _, m in kept])
-        print(f"{ckpt.name}: " + " ".join(f"{m:.0f}" for _, m in kept))
+        name = f"{ckpt.parent.name}/{ckpt.name}"  # the folder tells the variants of one run name apart
+        curves[name] = ([s for s, _ in kept], [m for _, m in kept])
+        print(f"{name}: " + " ".join(f"{m:.0f}" for _, m in kept))
         if args.out is not None:
             append_row(args.out, {"env": args.env, "checkpoint": str(ckpt), "real_steps": steps, "returns": returns})
     if args.plot is not None:
