@@ -123,7 +123,8 @@ class PolicyValidation:
         if new_generation:
             self.generation_start = self.best
         elif self.generation_start is not None:  # the generation's start, scored in this epoch's model
-            current = _parameters(policy)
+            current = self.best  # the copy of the epoch's start just taken
+            assert current is not None
             policy.load_state_dict(self.generation_start)
             start_return = float(member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma).mean())
             policy.load_state_dict(current)
