@@ -34,7 +34,7 @@ def test_mi_settings_match_mi_yml(env_id):
 def test_from_zoo_overrides_and_default_entry():
     agent = MIAgent.from_zoo("InvertedPendulum-v5", seed=1, n_real_steps=300, verbose=0)
     assert agent.n_real_steps == 300 and agent.n_policy == 50 and agent.clip_terminates and agent.seed == 1
-    settings = load_hyperparams("Walker2d-v5")  # not listed: the yml's default entry, as rl-zoo3 does
+    settings = load_hyperparams("Humanoid-v5")  # not listed: the yml's default entry, as rl-zoo3 does
     assert settings.kwargs["n_transition"] == 100 and settings.n_timesteps == 100_000
 
 

@@ -45,6 +45,8 @@ PAPER_TABLE = {
     "Reacher-v5": (1, 5, 100, 50, 15, 1e-5),
 }
 TABLE_KEYS = ("n_epochs", "eta", "n_transition", "n_policy", "horizon", "ent_coef")
+# Entries for envs the paper has no column for, and the column each one takes (said beside the entry in mi.yml)
+CHOSEN_COLUMNS = {"Walker2d-v5": "Hopper-v5"}
 # Where mi.yml departs from the table on purpose, with the measurement written beside the entry
 MEASURED_DEPARTURES = {("InvertedPendulum-v5", "eta"): 10.0}
 
@@ -161,11 +163,11 @@ def make_experiment(algo: str, env_id: str, folder: Path, conf: Path) -> zoo.rl_
     )
 
 
-@pytest.mark.parametrize("env_id", [*PAPER_TABLE, "MountainCarContinuous-v0"])
+@pytest.mark.parametrize("env_id", [*PAPER_TABLE, *CHOSEN_COLUMNS, "MountainCarContinuous-v0"])
 def test_every_mi_entry_builds_an_agent(env_id: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)  # MuJoCo may write MUJOCO_LOG.TXT in the working directory
     entries = load_yml("mi")
-    assert set(entries) == {*PAPER_TABLE, "default"}
+    assert set(entries) == {*PAPER_TABLE, *CHOSEN_COLUMNS, "default"}
     entry = entries.get(env_id, entries["default"])
     model, saved = make_experiment("mi", env_id, tmp_path, MI_YML).setup_experiment()
     assert isinstance(model, MIAgent) and saved["policy"] == "MlpPolicy"
@@ -179,6 +181,9 @@ def test_every_mi_entry_builds_an_agent(env_id: str, tmp_path: Path, monkeypatch
         paper = {key: MEASURED_DEPARTURES.get((env_id, key), value) for key, value in row}
         assert {key: entry[key] for key in TABLE_KEYS} == paper
         assert entry["n_timesteps"] <= 1e5
+    if env_id in CHOSEN_COLUMNS:
+        column = dict(zip(TABLE_KEYS, PAPER_TABLE[CHOSEN_COLUMNS[env_id]], strict=True))
+        assert {key: entry[key] for key in TABLE_KEYS} == column
     model.env.close()
 
 
@@ -186,8 +191,8 @@ def test_every_mi_entry_builds_an_agent(env_id: str, tmp_path: Path, monkeypatch
 def test_comparison_entries_build(algo: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
     entries = load_yml(algo)
-    assert set(PAPER_TABLE) <= set(entries)
-    for env_id in PAPER_TABLE:
+    assert {*PAPER_TABLE, *CHOSEN_COLUMNS} <= set(entries)
+    for env_id in [*PAPER_TABLE, *CHOSEN_COLUMNS]:
         experiment = make_experiment(algo, env_id, tmp_path / env_id, HYPERPARAMS_DIR / f"{algo}.yml")
         model, _ = experiment.setup_experiment()
         assert type(model) is zoo.rl_zoo3.ALGOS[algo]

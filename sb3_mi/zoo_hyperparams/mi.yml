@@ -78,6 +78,20 @@ Hopper-v5:
   horizon: 10
   ent_coef: !!float 1e-3
 
+# Walker2d-v5 is not a column of the paper's table: this entry is Hopper's column unchanged (N 10, eta 10, n_transition
+# 100, n_policy 10, horizon 10, entropy 1e-3), the closest task in the table (a planar walker with the same reward terms
+# and the same healthy-state termination, 17-dim observation and 6-dim action against Hopper's 11 and 3). Not measured
+# yet: issue 12's locomotion table is where it gets its numbers.
+Walker2d-v5:
+  n_timesteps: !!float 1e5
+  policy: 'MlpPolicy'
+  n_epochs: 10
+  eta: 10.0
+  n_transition: 100
+  n_policy: 10
+  horizon: 10
+  ent_coef: !!float 1e-3
+
 # The paper's "Cartpole" column. Its benchmark (Langlois et al. 2019) uses a cart-pole with a continuous force on
 # the cart and a dense reward; gymnasium's CartPole-v1 has discrete actions, and InvertedPendulum-v5 (the MuJoCo
 # cart-pole) already has its own column. InvertedDoublePendulum-v5 is the remaining gymnasium cart-pole: same cart,

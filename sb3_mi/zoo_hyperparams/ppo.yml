@@ -95,6 +95,23 @@ Hopper-v5:
                     net_arch=dict(pi=[256, 256], vf=[256, 256])
                   )"
 
+# Tuned (rl-zoo3 Walker2d-v4, unchanged). Not a column of the paper: for issue 12's locomotion table
+Walker2d-v5:
+  normalize: true
+  n_envs: 1
+  policy: 'MlpPolicy'
+  n_timesteps: !!float 1e6
+  batch_size: 32
+  n_steps: 512
+  gamma: 0.99
+  learning_rate: 5.05041e-05
+  ent_coef: 0.000585045
+  clip_range: 0.1
+  n_epochs: 20
+  gae_lambda: 0.95
+  max_grad_norm: 1
+  vf_coef: 0.871923
+
 # Tuned (rl-zoo3 InvertedDoublePendulum-v2). Stands for the paper's "Cartpole" row, as in mi.yml
 InvertedDoublePendulum-v5:
   normalize: true

@@ -51,6 +51,10 @@ HalfCheetah-v5:
   <<: *mujoco-defaults
   target_kl: 0.04
 
+# Tuned (rl-zoo3 Walker2d-v4 = its `mujoco-defaults`). Not a column of the paper: for issue 12's locomotion table
+Walker2d-v5:
+  <<: *mujoco-defaults
+
 # Tuned (rl-zoo3 Swimmer-v4)
 Swimmer-v5:
   <<: *mujoco-defaults
