@@ -14,7 +14,9 @@ statistics and, for MI, the real transitions) saved after each budget::
     python benchmarks/sample_efficiency.py --env InvertedPendulum-v5 --table-only --plot docs/InvertedPendulum-v5.png
 
 ``wall_time_s`` is the cumulative training time of the run (evaluations excluded, kept across resumes); a resumed run
-is not bit-identical to an uninterrupted one (the RNG states are not checkpointed).
+is not bit-identical to an uninterrupted one (the RNG states are not checkpointed). ``--tensorboard DIR`` also writes
+every run's SB3 logs (for MI, every generation's ``mi/``, ``dream/``, ``time/`` metrics) to ``DIR/<env>/<algo>_seed<seed>_0``,
+continued across resumes.
 """
 
 import argparse
@@ -137,6 +139,7 @@ def run_seed(
     n_eval_episodes: int = 10,
     overrides: dict[str, Any] | None = None,
     ckpt_dir: Path | None = None,
+    tensorboard: Path | None = None,
 ) -> int:
     """
     Learn one (algo, seed) up to each budget in turn and append a row per budget not already in ``out``.
@@ -149,6 +152,8 @@ def run_seed(
     :param n_eval_episodes: Evaluation episodes per budget
     :param overrides: Hyperparameters replacing the yml's
     :param ckpt_dir: Folder of the checkpoints (default: ``<out folder>/ckpt``)
+    :param tensorboard: Folder of tensorboard logs: the run logs to ``<tensorboard>/<env_id>/<algo>_seed<seed>_0``
+        (None: no logs)
     :return: The number of rows appended
     """
     zoo_algo, variant = VARIANTS.get(algo, (algo, {}))
@@ -177,11 +182,16 @@ def run_seed(
         else:
             start_budget, wall = meta["budget"], meta["wall_time_s"]
             print(f"{name}: resuming from its checkpoint at {model.num_timesteps} real steps; budgets to do: {todo}")
+        if tensorboard is not None:
+            model.tensorboard_log = str(tensorboard / env_id)
         eval_env, appended = config.make_env(seed, eval_env=True), 0
         for budget in (b for b in budgets if start_budget < b <= todo[-1]):
             start = time.perf_counter()
             if budget > model.num_timesteps:
-                model.learn(budget - model.num_timesteps, callback=config.callbacks() or None, reset_num_timesteps=False)
+                model.learn(
+                    budget - model.num_timesteps, callback=config.callbacks() or None, reset_num_timesteps=False,
+                    tb_log_name=f"{algo}_seed{seed}",
+                )  # fmt: skip
             wall += time.perf_counter() - start
             if budget not in done:
                 start = time.perf_counter()
@@ -262,6 +272,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--log-x", action="store_true", help="logarithmic x axis in the plot")
     parser.add_argument("--table-only", action="store_true", help="only print the table (and plot) from --out")
     parser.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads")
+    parser.add_argument("--tensorboard", type=Path, default=None, help="folder of the runs' tensorboard logs")
     args = parser.parse_args(argv)
     out = args.out or Path(__file__).resolve().parent / "results" / f"{args.env}.jsonl"
     if not args.table_only:
@@ -271,7 +282,10 @@ def main(argv: list[str] | None = None) -> None:
             tiny = TINY.get(VARIANTS.get(algo, (algo, {}))[0], {}) if args.tiny else {}
             overrides[algo] = {**tiny, **overrides[algo]}
             for seed in args.seeds:
-                run_seed(args.env, algo, seed, args.budgets, out, args.n_eval_episodes, overrides[algo], args.ckpt_dir)
+                run_seed(
+                    args.env, algo, seed, args.budgets, out, args.n_eval_episodes, overrides[algo], args.ckpt_dir,
+                    args.tensorboard,
+                )  # fmt: skip
     print_report([row for row in load_rows(out) if row["env"] == args.env], args.env, args.plot, args.log_x)
 
 

@@ -40,6 +40,7 @@ class ModelImitationCallback(BaseCallback):
         self.iteration = 0  # TRPO iterations since the last real collection
         self.epoch = 0  # epochs since the last real collection
         self.n_iterations = 0  # TRPO iterations run since the last real collection (fewer than counted when validation stops)
+        self.collected = False  # a generation has begun in this learn call (so its logs are not yet written)
         self.continue_training = True
 
     def _on_rollout_start(self) -> None:
@@ -52,11 +53,12 @@ class ModelImitationCallback(BaseCallback):
             self.iteration += agent.n_policy - in_epoch  # skip the epoch's remaining TRPO iterations
         if self.iteration % agent.n_policy == 0:
             if self.epoch % agent.n_epochs == 0:
-                if agent.generation > 0:
+                if self.collected:
                     agent.logger.record("dream/policy_iterations", self.n_iterations)
                 self.iteration = self.epoch = self.n_iterations = 0
                 done = agent.num_timesteps >= self.total_timesteps
-                if agent.generation > 0 and (done or agent.generation % self.log_interval == 0):
+                # a learn call that resumes an agent does not write the logs the last call ended on a second time
+                if self.collected and (done or agent.generation % self.log_interval == 0):
                     agent.dump_logs()
                 if done:
                     self.continue_training = False
@@ -66,6 +68,7 @@ class ModelImitationCallback(BaseCallback):
                     agent.dump_logs()
                     self.continue_training = False
                     return
+                self.collected = True
                 agent.push_policy()  # line 5
                 agent.sync_policy_normalization()  # normalize_policy_obs: the pushed copy keeps the statistics it used
                 agent.fit_transition()

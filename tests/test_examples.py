@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -58,7 +59,7 @@ def test_custom_env(tmp_path):
 
 def test_sample_efficiency_resumes(tmp_path):
     out = tmp_path / "results" / "InvertedPendulum-v5.jsonl"
-    common = ("--env", "InvertedPendulum-v5", "--seeds", "0", "--tiny", *EVAL, "--out", str(out))
+    common = ("--env", "InvertedPendulum-v5", "--seeds", "0", "--tiny", *EVAL, "--out", str(out), "--tensorboard", "tb")
     run("benchmarks/sample_efficiency.py", *common, "--budgets", "200", "400", cwd=tmp_path)
     first = out.read_text().splitlines()
     rows = [json.loads(line) for line in first]
@@ -85,6 +86,12 @@ def test_sample_efficiency_resumes(tmp_path):
         assert new_row["wall_time_s"] >= done[400]["wall_time_s"]  # cumulative over the resumed run
     mi_row = next(r for r in new if r["algo"] == "mi")
     assert mi_row["real_steps"] == 600
+    # One tensorboard run a (algo, seed), continued across budgets and the resume; MI's logs are per generation
+    runs = sorted(p.name for p in (tmp_path / "tb" / "InvertedPendulum-v5").iterdir())
+    assert runs == ["mi_seed0_0", "ppo_seed0_0", "trpo_seed0_0"]
+    events = EventAccumulator(str(tmp_path / "tb" / "InvertedPendulum-v5" / "mi_seed0_0")).Reload()
+    assert [event.step for event in events.Scalars("mi/generation")] == [200, 400, 600]
+    assert "dream/clipped_states" in events.Tags()["scalars"]
     assert (tmp_path / "c.png").is_file()
 
     # Nothing left to do: nothing appended; --table-only prints the table from the file

@@ -112,6 +112,10 @@ def test_progress_bar_and_tensorboard(tiny, tmp_path):
     assert "rollout/ep_rew_mean" in tags and "train/kl_divergence_loss" in tags
     # logs are indexed by REAL steps
     assert [event.step for event in acc.Scalars("mi/generation")] == [200, 400]
+    # a second learn call continues the run's logs without writing the first call's last generation again
+    agent.learn(200, reset_num_timesteps=False)
+    acc.Reload()
+    assert [event.step for event in acc.Scalars("mi/generation")] == [200, 400, 600]
 
 
 def test_learned_reward_for_an_unknown_env(tiny):
