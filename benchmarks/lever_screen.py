@@ -9,7 +9,8 @@ lever make the dream tell the truth?), and a table per env of each lever against
 A lever is a set of MIAgent keywords (``key=value``, as ``--hyperparams`` takes them) laid over the env's mi.yml
 entry; ``--levers`` picks some, ``LEVERS`` lists them with where each comes from. Rows go to
 ``<out-dir>/<env>/<lever>.jsonl`` (the rows of ``benchmarks/sample_efficiency.py``), checkpoints to
-``<out-dir>/<env>/ckpt/<lever>/``, dream gaps to ``<out-dir>/dream_gap.jsonl``. Every run resumes where it stopped
+``<out-dir>/<env>/ckpt/<lever>/``, each run's per-generation tensorboard logs to ``<out-dir>/tb/<lever>/<env>/``, dream
+gaps to ``<out-dir>/dream_gap.jsonl``. Every run resumes where it stopped
 (``sample_efficiency.run_seed``) and a run that another process holds is skipped, so the screen can be stopped and
 started again, or started from two shells at once. Jobs are ordered seed first: an interrupted screen has every lever
 on the same seeds.
@@ -67,7 +68,8 @@ def run_job(env_id: str, lever: str, seed: int, budgets: list[int], out_dir: Pat
 
     th.set_num_threads(1)
     out, ckpt_dir = out_dir / env_id / f"{lever}.jsonl", out_dir / env_id / "ckpt" / lever
-    run_seed(env_id, "mi", seed, budgets, out, overrides=lever_overrides(lever, tiny), ckpt_dir=ckpt_dir)
+    overrides, tensorboard = lever_overrides(lever, tiny), out_dir / "tb" / lever
+    run_seed(env_id, "mi", seed, budgets, out, overrides=overrides, ckpt_dir=ckpt_dir, tensorboard=tensorboard)
     ckpt = ckpt_dir / f"{env_id}_mi_{seed}"
     last = max((r for r in load_rows(out) if int(r["seed"]) == seed), key=lambda r: r["budget"], default=None)
     if last is None or last["budget"] != max(budgets):

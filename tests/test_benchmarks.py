@@ -164,6 +164,7 @@ def test_lever_screen_runs_each_lever_beside_the_entry_once(tmp_path):
         rows = [json.loads(line) for line in (tmp_path / "screen" / "Pendulum-v1" / f"{lever}.jsonl").read_text().splitlines()]
         assert [row["budget"] for row in rows] == [200, 400]
     assert rows[0]["hyperparameters"]["l2_data"] == "queue"
+    assert list((tmp_path / "screen" / "tb" / "l2_queue" / "Pendulum-v1" / "mi_seed0_0").glob("events.*"))
     assert "| l2_queue |" in stdout and "each algorithm minus entry" in stdout and "dream gap" in stdout
     run("lever_screen.py", *args, cwd=tmp_path)  # everything is done: nothing runs again, no gap is measured twice
     assert len((tmp_path / "screen" / "dream_gap.jsonl").read_text().splitlines()) == 2
