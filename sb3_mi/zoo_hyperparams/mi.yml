@@ -137,6 +137,11 @@ HalfCheetah-v5:
 # selection is blind. Measured here, seeds 0, 1, 2, 4 at 2k / 5k / 10k real steps: mean -293 / -174 / -193 (seeds 2
 # and 4 at 20k: -163, -202), where the 0.3.0 entry gave seeds 0, 1, 2 -203 / -221 / -469 at 10k. On 8 seeds to 20k
 # (0-6, 8) it misses issue 9's bar: mean -206 at 10k, -253 at 20k, seed 6 -654 at 20k. See docs/BENCHMARKS.md.
+# n_models 5, dream_member random and model_batch_size 13 (sb3-mi 0.4.0; not in the paper, which trains one model):
+# five members, one drawn per dream env per step (ME-TRPO), each with 13 rollouts per queued policy (65 an update, the
+# single model's 64, so an update costs what it did), and the selection above scores every check in all five. Measured
+# here (issue 9's bar), 9 seeds to 10k real steps and 8 to 20k: mean -143.1 at 10k, -139.1 at 20k, worst seed seed 1 at -180.1
+# at 20k, where the single model gave -206 and -253 on 8 seeds, seed 6 at -654. See docs/BENCHMARKS.md.
 Pendulum-v1:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
@@ -151,6 +156,9 @@ Pendulum-v1:
   keep_best_policy: true
   validation_freq: 2
   validation_starts: 64
+  n_models: 5
+  dream_member: 'random'
+  model_batch_size: 13
 
 # dream_horizon 50 (not in the paper, which does not give the dream's episode length; MIAgent's default is 200):
 # Reacher's real episodes are 50 steps, and a 200-step dream trains the policy on states no real episode reaches.
