@@ -176,14 +176,12 @@ def test_every_mi_entry_builds_an_agent(env_id: str, tmp_path: Path, monkeypatch
         assert model.observation_space.shape == (27,)  # contact forces off, as in the v4 TRPO/PPO entries
     for key in TABLE_KEYS:
         assert getattr(model, key) == entry[key], key
-    if env_id in PAPER_TABLE:
-        row = zip(TABLE_KEYS, PAPER_TABLE[env_id], strict=True)
+    column = CHOSEN_COLUMNS.get(env_id, env_id)  # the paper's column this entry takes
+    if column in PAPER_TABLE:
+        row = zip(TABLE_KEYS, PAPER_TABLE[column], strict=True)
         paper = {key: MEASURED_DEPARTURES.get((env_id, key), value) for key, value in row}
         assert {key: entry[key] for key in TABLE_KEYS} == paper
         assert entry["n_timesteps"] <= 1e5
-    if env_id in CHOSEN_COLUMNS:
-        column = dict(zip(TABLE_KEYS, PAPER_TABLE[CHOSEN_COLUMNS[env_id]], strict=True))
-        assert {key: entry[key] for key in TABLE_KEYS} == column
     model.env.close()
 
 
