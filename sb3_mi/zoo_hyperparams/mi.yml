@@ -140,7 +140,7 @@ HalfCheetah-v5:
 # n_models 5, dream_member random and model_batch_size 13 (sb3-mi 0.4.0; not in the paper, which trains one model):
 # five members, one drawn per dream env per step (ME-TRPO), each with 13 rollouts per queued policy (65 an update, the
 # single model's 64), and the selection above scores every check in all five. Measured here (issue 9's bar), 10 seeds
-# to 10k real steps and 9 to 20k: mean -145.7 at 10k, -139.7 at 20k, worst seed at 20k seed 1 (-180.1), where the
+# to 20k real steps: mean -145.7 at 10k, -142.7 at 20k, worst seed at 20k seed 1 (-180.1), where the
 # single model gave -206 and -253 on 8 seeds, seed 6 at -654; 2,069-2,489 s a seed to 20k (single: 1,802-1,947 s).
 # See docs/BENCHMARKS.md.
 Pendulum-v1:
