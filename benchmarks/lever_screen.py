@@ -4,7 +4,7 @@ budgets, the runs side by side (``--workers``, one a core), then the dream gap o
 lever make the dream tell the truth?), and a table per env of each lever against the entry (Welch's t-test)::
 
     python benchmarks/lever_screen.py --envs HalfCheetah-v5 Hopper-v5 --seeds 0 1 2 --budgets 10000 20000 30000
-    python benchmarks/lever_screen.py --envs HalfCheetah-v5 Hopper-v5 --report
+    python benchmarks/lever_screen.py --envs HalfCheetah-v5 Hopper-v5 --report --plot docs
 
 A lever is a set of MIAgent keywords (``key=value``, as ``--hyperparams`` takes them) laid over the env's mi.yml
 entry; ``--levers`` picks some, ``LEVERS`` lists them with where each comes from. Rows go to
@@ -25,7 +25,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from report import load_rows, summary_table, welch_table
+from report import load_rows, per_seed_table, plot_curves, summary_table, welch_table
 from sample_efficiency import parse_overrides, run_seed
 
 from sb3_mi.settings import TINY
@@ -105,8 +105,11 @@ def gap_table(out_dir: Path, env_id: str) -> str:
     return "\n".join(lines)
 
 
-def report(out_dir: Path, envs: list[str], levers: list[str]) -> None:
-    """Print, per env, each lever's returns over seeds, each lever minus the entry (Welch), and the dream gaps."""
+def report(out_dir: Path, envs: list[str], levers: list[str], plot_dir: Path | None = None) -> None:
+    """
+    Print, per env, each lever's returns over seeds, each lever minus the entry (Welch), each seed's returns and the
+    dream gaps; with ``plot_dir``, write each env's learning curves (every seed's too) to ``<plot_dir>/<env>_screen.png``.
+    """
     for env_id in envs:
         rows = []
         for lever in levers:
@@ -117,8 +120,12 @@ def report(out_dir: Path, envs: list[str], levers: list[str]) -> None:
         print(summary_table(rows, order=levers))
         if welch := welch_table(rows, reference="entry", minus_reference=True, order=levers):
             print("\n" + welch)
+        print("\n" + per_seed_table(rows))
         if gaps := gap_table(out_dir, env_id):
             print("\n" + gaps)
+        if plot_dir is not None:
+            title = f"{env_id}: the lever screen (thin lines: seeds)"
+            print("\nwrote", plot_curves(rows, plot_dir / f"{env_id}_screen.png", title, per_seed=True))
         print()
 
 
@@ -134,6 +141,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--gap-args", default="--horizons 20 200", help="arguments of dream_gap.py, one string")
     parser.add_argument("--tiny", action="store_true", help="tiny networks and updates (smoke tests, not results)")
     parser.add_argument("--report", action="store_true", help="only print the tables of what has run")
+    parser.add_argument("--plot", type=Path, default=None, help="folder for each env's learning curves (<env>_screen.png)")
     args = parser.parse_args(argv)
     levers = ["entry", *(lever for lever in args.levers if lever != "entry")]
     for lever in levers:
@@ -146,7 +154,7 @@ def main(argv: list[str] | None = None) -> None:
             for job, future in zip(jobs, futures, strict=True):
                 future.result()
                 print(f"done: {' '.join(map(str, job))}", flush=True)
-    report(args.out_dir, args.envs, levers)
+    report(args.out_dir, args.envs, levers, args.plot)
 
 
 if __name__ == "__main__":

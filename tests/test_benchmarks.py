@@ -168,6 +168,8 @@ def test_lever_screen_runs_each_lever_beside_the_entry_once(tmp_path):
     assert "| l2_queue |" in stdout and "each algorithm minus entry" in stdout and "dream gap" in stdout
     run("lever_screen.py", *args, cwd=tmp_path)  # everything is done: nothing runs again, no gap is measured twice
     assert len((tmp_path / "screen" / "dream_gap.jsonl").read_text().splitlines()) == 2
+    stdout = run("lever_screen.py", *args, "--report", "--plot", str(tmp_path / "plots"), cwd=tmp_path)
+    assert "Pendulum-v1 l2_queue: per seed" in stdout and (tmp_path / "plots" / "Pendulum-v1_screen.png").stat().st_size > 1000
 
 
 def test_generation_returns_count_the_episodes_that_began_and_ended_in_a_generation(tmp_path):
