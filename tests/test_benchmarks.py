@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 import sb3_mi
 
@@ -204,3 +205,30 @@ def test_generation_returns_of_a_checkpoint(tmp_path):
     row = json.loads(out.read_text())
     assert row["real_steps"] == [200] and len(row["returns"][0]) == 1 and "ckpt: " in stdout  # one 200-step episode
     assert -16.3 * 200 <= row["returns"][0][0] <= 0 and png.stat().st_size > 10_000
+
+
+def test_flips_counts_the_steps_the_cheetah_spent_on_its_back(tmp_path):
+    import torch as th
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from flips import flipped_share
+
+    from sb3_mi.data import Generation, RealTransitions, steps_to_end
+
+    obs = th.zeros(4, 17)
+    obs[:, 1] = th.tensor([0.1, 2.0, -3.0, 1.5])  # the pitch: upright, on its back either way, upright
+    obs[:, 8] = th.tensor([1.0, 2.0, 3.0, 6.0])  # the forward velocity
+    data = RealTransitions()
+    data.append(Generation(0, obs, th.zeros(4, 6), th.zeros(4), obs, th.zeros(4, dtype=th.bool),
+                           th.as_tensor(steps_to_end(np.array([0, 0, 0, 1]))), th.tensor([1, 0, 0, 0]).bool()))  # fmt: skip
+    assert flipped_share(data) == [(0.5, 3.0)]
+    pendulum = RealTransitions()
+    pendulum.append(Generation(0, obs[:, :3], th.zeros(4, 1), th.zeros(4), obs[:, :3], th.zeros(4, dtype=th.bool),
+                               th.as_tensor(steps_to_end(np.array([0, 0, 0, 1])))))  # fmt: skip
+    with pytest.raises(ValueError, match="17 dimensions"):
+        flipped_share(pendulum)
+    tiny_checkpoint(tmp_path, "HalfCheetah-v5")
+    out = tmp_path / "flips.jsonl"
+    stdout = run("flips.py", "--checkpoints", str(tmp_path / "ckpt"), "--out", str(out), cwd=tmp_path)
+    row = json.loads(out.read_text())
+    assert row["real_steps"] == 200 and len(row["flipped"]) == len(row["forward_velocity"]) == 1 and "ckpt (200" in stdout
