@@ -40,6 +40,10 @@ LEVERS: dict[str, str] = {
     "ensemble": "n_models=5 model_batch_size=13 dream_member=random",
     # ... and ME-TRPO's stop: TRPO in the dream ends when the policy improves in fewer than 70% of the members
     "ensemble_validation": "n_models=5 model_batch_size=13 dream_member=random policy_validation=True",
+    # ... and MOReL's halt, as mi.yml's InvertedPendulum-v5 entry: a dream step where the members disagree more than
+    # twice their spread on the real data ends the episode as a termination (the policy learns to stay where the model
+    # knows; on HalfCheetah, the lagging seeds are the ones whose cheetah flipped onto its back: benchmarks/flips.py)
+    "ensemble_halt": "n_models=5 model_batch_size=13 dream_member=random disagreement_halt=2.0",
     # Real data per generation, the table's N, n_transition and n_policy a generation (SLBO collects 10,000 a stage)
     "real_4000": "n_real_steps=4000",
     "real_10000": "n_real_steps=10000",
