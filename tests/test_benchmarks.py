@@ -229,6 +229,7 @@ def test_flips_counts_the_steps_the_cheetah_spent_on_its_back(tmp_path):
         flipped_share(pendulum)
     tiny_checkpoint(tmp_path, "HalfCheetah-v5")
     out = tmp_path / "flips.jsonl"
-    stdout = run("flips.py", "--checkpoints", str(tmp_path / "ckpt"), "--out", str(out), cwd=tmp_path)
+    stdout = run("flips.py", "--checkpoints", str(tmp_path / "ckpt"), "--out", str(out), "--episodes", "1", cwd=tmp_path)
     row = json.loads(out.read_text())
     assert row["real_steps"] == 200 and len(row["flipped"]) == len(row["forward_velocity"]) == 1 and "ckpt (200" in stdout
+    assert 0 <= row["policy_flipped"] <= 1 and "its deterministic policy, 1 episodes" in stdout
