@@ -4,8 +4,9 @@ flipped (its pitch, observation 1, the root's rotation about y, beyond pi/2 eith
 (observation 8). A policy that flips the cheetah early goes on learning from a back-down body: it may still run on its
 back (about 1,000 a 1,000-step episode) or not move at all, where the upright seeds reach 2,000-3,000. Read from the
 ``.real.pkl`` files ``benchmarks/sample_efficiency.py`` and ``benchmarks/lever_screen.py`` write beside their
-checkpoints; with ``--episodes N``, the checkpoint's own deterministic policy also runs N episodes (seeds 10000, ...,
-as the sweeps evaluate), and its share on its back and return are printed beside::
+checkpoints; with ``--episodes N``, the checkpoint's own deterministic policy also runs N episodes (reset with seeds
+10000, 10001, ..., whatever the run's seed: not the sweeps' evaluation episodes), and its share on its back and return
+are printed beside::
 
     python benchmarks/flips.py --episodes 2 \
         --checkpoints benchmarks/results/screen/HalfCheetah-v5/ckpt/entry/HalfCheetah-v5_mi_0
@@ -70,7 +71,7 @@ def main() -> None:
     for checkpoint in args.checkpoints:
         data = load_from_pkl(checkpoint.with_name(checkpoint.name + ".real.pkl"))
         shares = flipped_share(data)
-        steps = int(sum(len(chunk) for chunk in data.generations))
+        steps = len(data)
         cells = " ".join(f"{share:.2f}/{velocity:+.2f}" for share, velocity in shares)
         print(f"{checkpoint} ({steps} real steps), per generation flipped share / forward velocity: {cells}")
         row = {"env": "HalfCheetah-v5", "checkpoint": str(checkpoint), "real_steps": steps}
