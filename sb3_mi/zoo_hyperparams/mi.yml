@@ -50,8 +50,9 @@ Ant-v5:
 # and a dream step where they disagree more than twice their spread on the real data ends as a termination (MOReL's
 # halt; reward 0 here). Why: with one model (sb3-mi 0.2.0, 10 seeds) two seeds fell back, seed 7 from 1000 to 520 at
 # 20k real steps as its cart drifted to the rail over ~500 steps, where the single model kept promising the whole
-# episode; the members disagree there ~180 steps before the rail. With these settings all 10 seeds hold 1000 at 5k,
-# 10k, 15k and 20k. model_batch_size 13: 13 rollouts per member and queued policy, 65 an update against the single
+# episode; the members disagree there ~180 steps before the rail. With these settings all 10 seeds held 1000 at 5k,
+# 10k, 15k and 20k on 0.3.0 (an AMD machine); on 0.4.0 on an Intel machine (another random stream a seed) seed 8 of
+# the five rerun dips to 365 at 5k and is back at 1000 from 10k. model_batch_size 13: 13 rollouts per member and queued policy, 65 an update against the single
 # model's 64, so an update costs what it did (1279-1290 s for 20k real steps, as 0.2.0's 1250 s). See docs/BENCHMARKS.md.
 InvertedPendulum-v5:
   n_timesteps: !!float 2e4
