@@ -86,10 +86,10 @@ def run_job(env_id: str, lever: str, seed: int, budgets: list[int], out_dir: Pat
     subprocess.run(command, check=True)
 
 
-def gap_table(out_dir: Path, env_id: str) -> str:
+def gap_table(out_dir: Path, env_id: str, levers: list[str]) -> str:
     """
-    :return: A markdown table of the dream gaps of one env's last checkpoints: per lever, the mean over seeds of the
-        dream's and the real return and their correlation over start states, at the longest horizon measured
+    :return: A markdown table of the dream gaps of one env's last checkpoints: per lever of ``levers``, the mean over
+        seeds of the dream's and the real return and their correlation over start states, at the longest horizon measured
     """
     by_lever: dict[str, list[dict[str, Any]]] = {}
     for row in load_rows(out_dir / "dream_gap.jsonl"):
@@ -99,7 +99,7 @@ def gap_table(out_dir: Path, env_id: str) -> str:
         return ""
     lines = [f"{env_id}: dream gap of each run's last checkpoint (mean over seeds; the policy deterministic)", ""]
     lines += ["| lever | seeds | real steps | H | real | dream | correlation |", "|---|---|---|---|---|---|---|"]
-    for lever in (name for name in LEVERS if name in by_lever):
+    for lever in (name for name in levers if name in by_lever):
         rows = by_lever[lever]
         horizon = max(rows[0]["horizons"], key=int)
         cells = [[row["horizons"][horizon][key] for row in rows] for key in ("real_mean", "dream_mean", "correlation")]
@@ -125,7 +125,7 @@ def report(out_dir: Path, envs: list[str], levers: list[str], plot_dir: Path | N
         if welch := welch_table(rows, reference="entry", minus_reference=True, order=levers):
             print("\n" + welch)
         print("\n" + per_seed_table(rows))
-        if gaps := gap_table(out_dir, env_id):
+        if gaps := gap_table(out_dir, env_id, levers):
             print("\n" + gaps)
         if plot_dir is not None:
             title = f"{env_id}: the lever screen (thin lines: seeds)"

@@ -171,6 +171,8 @@ def test_lever_screen_runs_each_lever_beside_the_entry_once(tmp_path):
     assert len((tmp_path / "screen" / "dream_gap.jsonl").read_text().splitlines()) == 2
     stdout = run("lever_screen.py", *args, "--report", "--plot", str(tmp_path / "plots"), cwd=tmp_path)
     assert "Pendulum-v1 l2_queue: per seed" in stdout and (tmp_path / "plots" / "Pendulum-v1_screen.png").stat().st_size > 1000
+    stdout = run("lever_screen.py", *["entry" if a == "l2_queue" else a for a in args], "--report", cwd=tmp_path)
+    assert "| entry |" in stdout and "l2_queue" not in stdout  # the tables, the dream gap's too, hold the levers asked for
 
 
 def test_generation_returns_count_the_episodes_that_began_and_ended_in_a_generation(tmp_path):
