@@ -54,6 +54,13 @@ Ant-v5:
 # 10k, 15k and 20k on 0.3.0 (an AMD machine); on 0.4.0 on an Intel machine (another random stream a seed) seed 8 of
 # the five rerun dips to 365 at 5k and is back at 1000 from 10k. model_batch_size 13: 13 rollouts per member and queued policy, 65 an update against the single
 # model's 64, so an update costs what it did (1279-1290 s for 20k real steps, as 0.2.0's 1250 s). See docs/BENCHMARKS.md.
+# dream_horizon 1000 (sb3-mi 0.4.0; not in the paper, which does not give the dream's episode length; MIAgent's default
+# is 200): the dream's episodes are as long as the real env's. Why: the failures left with 200 came after the dream's
+# horizon (seed 8 of 0.4.0's rerun fell at ~365 steps at 5k real steps, 0.2.0's seed 7 drifted to the rail over ~500);
+# with 1000 the policy trains on the whole episode (dream episodes of 250-920 steps on average from the second
+# generation). The same dream steps a generation, so the same cost. Measured here (Intel Xeon, 10 seeds): every seed
+# at 1000 at 5k, 10k, 15k and 20k real steps; with 200, seed 8 of 5 rerun at 365 at 5k, and with keep_best_policy
+# instead of the horizon seeds 7 and 9 at 161 (5k) and 845 (10k). See docs/BENCHMARKS.md.
 InvertedPendulum-v5:
   n_timesteps: !!float 2e4
   policy: 'MlpPolicy'
@@ -68,6 +75,7 @@ InvertedPendulum-v5:
   n_models: 5
   disagreement_halt: 2.0
   model_batch_size: 13
+  dream_horizon: 1000
 
 Hopper-v5:
   n_timesteps: !!float 1e5
