@@ -51,9 +51,9 @@ Ant-v5:
 # halt; reward 0 here). Why: with one model (sb3-mi 0.2.0, 10 seeds) two seeds fell back, seed 7 from 1000 to 520 at
 # 20k real steps as its cart drifted to the rail over ~500 steps, where the single model kept promising the whole
 # episode; the members disagree there ~180 steps before the rail. With these settings all 10 seeds held 1000 at 5k,
-# 10k, 15k and 20k on 0.3.0 (an AMD machine); on 0.4.0 on an Intel machine (another random stream a seed) seed 8 of
-# the five rerun dips to 365 at 5k and is back at 1000 from 10k. model_batch_size 13: 13 rollouts per member and queued policy, 65 an update against the single
-# model's 64, so an update costs what it did (1279-1290 s for 20k real steps, as 0.2.0's 1250 s). See docs/BENCHMARKS.md.
+# 10k, 15k and 20k on 0.3.0 (an AMD machine; on this Intel machine, below, seed 8 of five dipped at 5k).
+# model_batch_size 13: 13 rollouts per member and queued policy, 65 an update against the single model's 64, so an
+# update costs what it did (1279-1290 s for 20k real steps, as 0.2.0's 1250 s). See docs/BENCHMARKS.md.
 # dream_horizon 1000 (sb3-mi 0.4.0; not in the paper, which does not give the dream's episode length; MIAgent's default
 # is 200): the dream's episodes are as long as the real env's. Why: the failures left with 200 came after the dream's
 # horizon (seed 8 of 0.4.0's rerun fell at ~365 steps at 5k real steps, 0.2.0's seed 7 drifted to the rail over ~500);
