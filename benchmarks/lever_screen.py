@@ -56,9 +56,9 @@ LEVERS: dict[str, str] = {
     "slbo_starts": "dream_initial_fraction=1.0 dream_horizon=500",
     # MBPO: short rollouts branched from any real state (TRPO bootstraps the value at the cut, a truncation)
     "mbpo_branches": "dream_horizon=5",
-    # The zoo's PPO on Hopper (ppo.yml: gamma 0.999, gae_lambda 0.99; its 3 seeds stand for 1000 steps) with 1000-step
-    # dreams, the real episode's length (as mi.yml's InvertedPendulum-v5 entry): the entry's Hopper falls at 164 steps,
-    # which a 0.99 discount (an effective horizon of 100 steps) barely charges for
+    # The zoo's PPO on Hopper (ppo.yml: gamma 0.999, gae_lambda 0.99; its 3 seeds score ~1000, what standing for 1000
+    # steps pays) with 1000-step dreams, the real episode's length (as mi.yml's InvertedPendulum-v5 entry): the entry's
+    # Hopper falls at 164 steps, which a 0.99 discount (an effective horizon of 100 steps) barely charges for
     "long_discount": "gamma=0.999 gae_lambda=0.99 dream_horizon=1000",
 }
 
