@@ -235,3 +235,16 @@ def test_flips_counts_the_steps_the_cheetah_spent_on_its_back(tmp_path):
     row = json.loads(out.read_text())
     assert row["real_steps"] == 200 and len(row["flipped"]) == len(row["forward_velocity"]) == 1 and "ckpt (200" in stdout
     assert 0 <= row["policy_flipped"] <= 1 and "its deterministic policy, 1 episodes" in stdout
+
+
+def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
+    tiny_checkpoint(tmp_path)
+    out = tmp_path / "falls.jsonl"
+    args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "InvertedPendulum-v5", "--episodes", "2", "--every", "2"]
+    stdout = run("falls.py", *args, "--max-steps", "50", "--out", str(out), cwd=tmp_path)
+    row = json.loads(out.read_text())
+    assert row["real_steps"] == 200 and len(row["episodes"]) == 2 and "episode 1:" in stdout
+    for episode in row["episodes"]:  # a tiny policy drops the pole within 1000 steps: every start has a real end
+        assert episode["terminated"] and episode["starts"] == list(range(0, episode["length"], 2))
+        assert episode["real"] == [episode["length"] - t for t in episode["starts"]]
+        assert all(d is None or 1 <= d <= 50 for d in episode["dream"])

@@ -1,0 +1,80 @@
+"""
+Does the dream know when the episode ends? A checkpoint's deterministic policy runs real episodes of an env that
+terminates (Hopper, Walker2d, Ant, InvertedPendulum: the body falls); from the real states every ``--every`` steps along
+each episode, the same policy runs in the dream until the dream terminates (or ``--max-steps``), and the dream's steps
+to the end are printed beside the real ones. A dream that ends where the real episode ends tells the policy the truth
+about the fall: a policy that still falls then does so because falling pays under its discount, not because the model
+hides the fall. The dream is deterministic for a single model (the Gaussian's mean), so one rollout a start suffices
+(an ensemble's members are drawn with a fixed generator)::
+
+    python benchmarks/falls.py --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/entry/Hopper-v5_mi_0 \
+        --env Hopper-v5 --episodes 3
+
+``--checkpoint`` is the path without suffix of an MIAgent zip and its real data (as ``benchmarks/dream_gap.py``).
+The real episodes reset with seeds 200, 201, ... (not the sweeps' evaluation episodes).
+"""
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from dream_gap import checkpoint_parser, load_checkpoint
+from report import append_row
+
+from sb3_mi import MIAgent
+
+
+def real_episode(agent: MIAgent, env: gym.Env, seed: int) -> tuple[np.ndarray, list[float], bool]:
+    """:return: The states of one deterministic real episode (its first included), its rewards and whether it terminated"""
+    obs, _ = env.reset(seed=seed)
+    states, rewards, terminated, truncated = [obs], [], False, False
+    while not (terminated or truncated):
+        action, _ = agent.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        states.append(obs)
+        rewards.append(float(reward))
+    return np.array(states), rewards, bool(terminated)
+
+
+def dream_steps_to_end(agent: MIAgent, start: np.ndarray, max_steps: int) -> int | None:
+    """:return: The policy steps from the real state ``start`` until the dream terminates (None: not in ``max_steps``)"""
+    state, members = th.as_tensor(start, dtype=th.float32)[None], np.random.default_rng(0)
+    for step in range(1, max_steps + 1):
+        action, _ = agent.predict(state[0].numpy(), deterministic=True)
+        state, _, terminated, _ = agent.dynamics.step(state, th.as_tensor(action)[None], members)
+        if bool(terminated[0]):
+            return step
+    return None
+
+
+def main() -> None:
+    parser = checkpoint_parser(__doc__, "benchmarks/results/falls.jsonl")
+    parser.add_argument("--episodes", type=int, default=3, help="deterministic real episodes")
+    parser.add_argument("--every", type=int, default=25, help="steps between the dream's starts along a real episode")
+    parser.add_argument("--max-steps", type=int, default=1000, help="longest dream rollout")
+    args = parser.parse_args()
+    agent = load_checkpoint(args)
+    agent.transition.eval()
+    env = gym.make(args.env)
+    row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "episodes": []}
+    for episode in range(args.episodes):
+        states, rewards, terminated = real_episode(agent, env, 200 + episode)
+        length = len(rewards)
+        end = "terminated" if terminated else "truncated"
+        print(f"episode {episode}: {length} real steps, return {sum(rewards):.1f}, {end}")
+        starts = list(range(0, length, args.every))
+        dream = [dream_steps_to_end(agent, states[t], args.max_steps) for t in starts]
+        real = [length - t if terminated else None for t in starts]
+        for t, r, d in zip(starts, real, dream, strict=True):
+            print(f"  from real step {t:4d}: real ends in {r if r is not None else '-':>4} steps, dream in {d or '-':>4}")
+        episode_row = {"length": length, "return": sum(rewards), "terminated": terminated}
+        row["episodes"].append({**episode_row, "starts": starts, "real": real, "dream": dream})
+    pairs = [pair for ep in row["episodes"] for pair in zip(ep["real"], ep["dream"], strict=True)]
+    errors = [d - r for r, d in pairs if r is not None and d is not None]
+    if errors:
+        row["dream_minus_real_median"], row["dream_minus_real_max"] = float(np.median(errors)), float(np.max(errors))
+        print(f"dream's end minus the real one, where both end: median {np.median(errors):+.0f} steps, max {max(errors):+d}")
+    append_row(args.out, row)
+
+
+if __name__ == "__main__":
+    main()
