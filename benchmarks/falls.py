@@ -70,6 +70,8 @@ def main() -> None:
         row["episodes"].append({**episode_row, "starts": starts, "real": real, "dream": dream})
     pairs = [pair for ep in row["episodes"] for pair in zip(ep["real"], ep["dream"], strict=True)]
     errors = [d - r for r, d in pairs if r is not None and d is not None]
+    row["missed"] = sum(r is not None and d is None for r, d in pairs)
+    print(f"starts whose real episode ends, whose dream runs {args.max_steps} steps: {row['missed']} of {len(pairs)}")
     if errors:
         row["dream_minus_real_median"], row["dream_minus_real_max"] = float(np.median(errors)), float(np.max(errors))
         print(f"dream's end minus the real one, where both end: median {np.median(errors):+.0f} steps, max {max(errors):+d}")

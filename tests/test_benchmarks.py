@@ -248,3 +248,4 @@ def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
         assert episode["terminated"] and episode["starts"] == list(range(0, episode["length"], 2))
         assert episode["real"] == [episode["length"] - t for t in episode["starts"]]
         assert all(d is None or 1 <= d <= 50 for d in episode["dream"])
+    assert row["missed"] == sum(d is None for episode in row["episodes"] for d in episode["dream"])
