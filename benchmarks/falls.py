@@ -5,7 +5,9 @@ each episode, the same policy runs in the dream until the dream terminates (or `
 to the end are printed beside the real ones. A dream that ends where the real episode ends tells the policy the truth
 about the fall: a policy that still falls then does so because falling pays under its discount, not because the model
 hides the fall. The dream is deterministic for a single model (the Gaussian's mean), so one rollout a start suffices
-(an ensemble's members are drawn with a fixed generator)::
+(an ensemble's members are drawn with a fixed generator). Beside it, how far from the real data the real episode
+and the dream from its reset go (the nearest real state, in units of the data's std): a dream that stays on the data
+while the real episode leaves them smooths away what the real env does::
 
     python benchmarks/falls.py --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/entry/Hopper-v5_mi_0 \
         --env Hopper-v5 --episodes 3
@@ -35,15 +37,33 @@ def real_episode(agent: MIAgent, env: gym.Env, seed: int) -> tuple[np.ndarray, l
     return np.array(states), rewards, bool(terminated)
 
 
-def dream_steps_to_end(agent: MIAgent, start: np.ndarray, max_steps: int) -> int | None:
-    """:return: The policy steps from the real state ``start`` until the dream terminates (None: not in ``max_steps``)"""
-    state, members = th.as_tensor(start, dtype=th.float32)[None], np.random.default_rng(0)
-    for step in range(1, max_steps + 1):
+def dream_episode(agent: MIAgent, start: np.ndarray, max_steps: int) -> tuple[np.ndarray, bool]:
+    """:return: The states of the policy's dream from the real state ``start`` (at most ``max_steps``), whether it ended"""
+    state, members, states = th.as_tensor(start, dtype=th.float32)[None], np.random.default_rng(0), []
+    for _ in range(max_steps):
         action, _ = agent.predict(state[0].numpy(), deterministic=True)
         state, _, terminated, _ = agent.dynamics.step(state, th.as_tensor(action)[None], members)
+        states.append(state[0].numpy())
         if bool(terminated[0]):
-            return step
-    return None
+            return np.array(states), True
+    return np.array(states), False
+
+
+def dream_steps_to_end(agent: MIAgent, start: np.ndarray, max_steps: int) -> int | None:
+    """:return: The policy steps from the real state ``start`` until the dream terminates (None: not in ``max_steps``)"""
+    states, terminated = dream_episode(agent, start, max_steps)
+    return len(states) if terminated else None
+
+
+def distance_to_data(agent: MIAgent, states: np.ndarray) -> np.ndarray:
+    """
+    :return: For each state, the Euclidean distance to the nearest state of the agent's real data, each dimension in
+        units of the data's standard deviation (how far off the data a trajectory goes)
+    """
+    data = agent.real_data.all_obs().double()
+    mean, std = data.mean(dim=0), data.std(dim=0).clamp_min(1e-6)
+    scaled = (th.as_tensor(states, dtype=th.float64) - mean) / std
+    return th.cat([th.cdist(chunk, (data - mean) / std).min(dim=1).values for chunk in scaled.split(256)]).numpy()
 
 
 def main() -> None:
@@ -61,12 +81,16 @@ def main() -> None:
         length = len(rewards)
         end = "terminated" if terminated else "truncated"
         print(f"episode {episode}: {length} real steps, return {sum(rewards):.1f}, {end}")
+        dream_states, _ = dream_episode(agent, states[0], args.max_steps)
+        off_real, off_dream = distance_to_data(agent, states).max(), distance_to_data(agent, dream_states).max()
+        print(f"  farthest from the real data (in data stds), from the reset: real {off_real:.2f}, dream {off_dream:.2f}")
         starts = list(range(0, length, args.every))
         dream = [dream_steps_to_end(agent, states[t], args.max_steps) for t in starts]
         real = [length - t if terminated else None for t in starts]
         for t, r, d in zip(starts, real, dream, strict=True):
             print(f"  from real step {t:4d}: real ends in {r if r is not None else '-':>4} steps, dream in {d or '-':>4}")
         episode_row = {"length": length, "return": sum(rewards), "terminated": terminated}
+        episode_row.update(real_off_data=float(off_real), dream_off_data=float(off_dream))
         row["episodes"].append({**episode_row, "starts": starts, "real": real, "dream": dream})
     pairs = [pair for ep in row["episodes"] for pair in zip(ep["real"], ep["dream"], strict=True)]
     errors = [d - r for r, d in pairs if r is not None and d is not None]

@@ -237,6 +237,23 @@ def test_flips_counts_the_steps_the_cheetah_spent_on_its_back(tmp_path):
     assert 0 <= row["policy_flipped"] <= 1 and "its deterministic policy, 1 episodes" in stdout
 
 
+def test_falls_distance_to_data_is_in_data_stds():
+    import torch as th
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from falls import distance_to_data
+
+    class Agent:  # real data (0, 0), (2, 0), (0, 4): mean (2/3, 4/3), std (1.155, 2.309)
+        class real_data:
+            @staticmethod
+            def all_obs() -> th.Tensor:
+                return th.tensor([[0.0, 0.0], [2.0, 0.0], [0.0, 4.0]])
+
+    distances = distance_to_data(Agent(), np.array([[0.0, 0.0], [2.0, 2.0], [4.0, 0.0]]))
+    std = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 4.0]]).std(axis=0, ddof=1)
+    assert np.allclose(distances, [0.0, 2.0 / std[1], 2.0 / std[0]])
+
+
 def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
     tiny_checkpoint(tmp_path)
     out = tmp_path / "falls.jsonl"
@@ -247,5 +264,6 @@ def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
     for episode in row["episodes"]:  # a tiny policy drops the pole within 1000 steps: every start has a real end
         assert episode["terminated"] and episode["starts"] == list(range(0, episode["length"], 2))
         assert episode["real"] == [episode["length"] - t for t in episode["starts"]]
+        assert episode["real_off_data"] >= 0 and episode["dream_off_data"] >= 0
         assert all(d is None or 1 <= d <= 50 for d in episode["dream"])
     assert row["missed"] == sum(d is None for episode in row["episodes"] for d in episode["dream"])
