@@ -60,6 +60,11 @@ LEVERS: dict[str, str] = {
     # steps pays) with 1000-step dreams, the real episode's length (as mi.yml's InvertedPendulum-v5 entry): the entry's
     # Hopper falls at 164 steps, which a 0.99 discount (an effective horizon of 100 steps) barely charges for
     "long_discount": "gamma=0.999 gae_lambda=0.99 dream_horizon=1000",
+    # Between the two (benchmarks/falls.py: the entry's dream does show the fall, so falling is the policy's choice):
+    # for the entry's hopper (3.2 a step, falls at step 168), hop-and-fall is worth 82% of hopping without a fall under
+    # 0.99, 57% under 0.995 and 24% under 0.999; standing for 1000 steps is worth 38%, 54% and 127% of hop-and-fall.
+    # 0.995 charges for the fall without making standing pay more than hopping
+    "discount_995": "gamma=0.995",
 }
 
 
