@@ -146,13 +146,14 @@ def main(argv: list[str] | None = None) -> None:
     formatter = type("Formatter", (argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter), {})
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=formatter)
     parser.add_argument("--envs", nargs="+", default=["HalfCheetah-v5", "Hopper-v5"], help="gymnasium ids")
-    parser.add_argument("--levers", nargs="+", default=list(LEVERS), help="levers to run (the entry is always in)")
+    parser.add_argument("--levers", nargs="+", default=list(LEVERS), help="levers to run (the entry is in unless --no-entry)")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="run seeds")
     parser.add_argument("--budgets", nargs="+", type=int, default=[10000, 20000, 30000], help="real steps")
     parser.add_argument("--workers", type=int, default=2, help="runs side by side (one torch thread each)")
     parser.add_argument("--out-dir", type=Path, default=BENCHMARKS / "results" / "screen", help="rows and checkpoints")
     parser.add_argument("--gap-args", default="--horizons 20 200", help="arguments of dream_gap.py, one string")
     parser.add_argument("--tiny", action="store_true", help="tiny networks and updates (smoke tests, not results)")
+    parser.add_argument("--no-entry", action="store_true", help="run only the levers (say, to take one to more real steps)")
     parser.add_argument("--report", action="store_true", help="only print the tables of what has run")
     parser.add_argument("--plot", type=Path, default=None, help="folder for each env's learning curves (<env>_screen.png)")
     args = parser.parse_args(argv)
@@ -160,7 +161,8 @@ def main(argv: list[str] | None = None) -> None:
     for lever in levers:
         lever_overrides(lever)  # an unknown lever stops the screen before it starts
     if not args.report:
-        jobs = [(env, lever, seed) for seed in args.seeds for env in args.envs for lever in levers]
+        runs = [lever for lever in levers if not (args.no_entry and lever == "entry")]
+        jobs = [(env, lever, seed) for seed in args.seeds for env in args.envs for lever in runs]
         gap_args = shlex.split(args.gap_args)
         with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
             futures = [pool.submit(run_job, *job, args.budgets, args.out_dir, args.tiny, gap_args) for job in jobs]

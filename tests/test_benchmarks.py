@@ -173,6 +173,12 @@ def test_lever_screen_runs_each_lever_beside_the_entry_once(tmp_path):
     assert "Pendulum-v1 l2_queue: per seed" in stdout and (tmp_path / "plots" / "Pendulum-v1_screen.png").stat().st_size > 1000
     stdout = run("lever_screen.py", *["entry" if a == "l2_queue" else a for a in args], "--report", cwd=tmp_path)
     assert "| entry |" in stdout and "l2_queue" not in stdout  # the tables, the dream gap's too, hold the levers asked for
+    longer = [*args[: args.index("--budgets") + 1], "200", "400", "600", *args[args.index("--tiny") :]]
+    stdout = run("lever_screen.py", *longer, "--no-entry", cwd=tmp_path)  # the lever goes on to 600, the entry does not
+    assert "done: Pendulum-v1 l2_queue 0" in stdout and "done: Pendulum-v1 entry" not in stdout
+    for lever, budgets in (("entry", [200, 400]), ("l2_queue", [200, 400, 600])):
+        rows = [json.loads(line) for line in (tmp_path / "screen" / "Pendulum-v1" / f"{lever}.jsonl").read_text().splitlines()]
+        assert [row["budget"] for row in rows] == budgets
 
 
 def test_generation_returns_count_the_episodes_that_began_and_ended_in_a_generation(tmp_path):
