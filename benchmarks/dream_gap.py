@@ -67,6 +67,23 @@ def set_env_state(env: gym.Env, obs: np.ndarray) -> None:
         raise ValueError(f"{sim.spec.id}: setting the state did not reproduce the observation")
 
 
+def dream_from(agent: MIAgent, start: th.Tensor, horizon: int, deterministic: bool) -> tuple[list[float], np.ndarray, bool]:
+    """
+    :return: The rewards and the states of ``horizon`` policy steps from the state ``start`` (1, obs_dim) in the dream,
+        and whether its episode terminated (it ends there); an ensemble's members are drawn with a fixed generator
+    """
+    state, rewards, states = start.clone(), [], []
+    members = np.random.default_rng(0)  # an ensemble's draws of members (dream_member "random" or "elite")
+    for _ in range(horizon):
+        action, _ = agent.predict(state[0].numpy(), deterministic=deterministic)
+        state, reward, terminated, _ = agent.dynamics.step(state, th.as_tensor(action)[None], members)
+        rewards.append(float(reward[0]))
+        states.append(state[0].numpy())
+        if bool(terminated[0]):
+            return rewards, np.array(states), True
+    return rewards, np.array(states), False
+
+
 def trajectories_from(
     agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: int, deterministic: bool
 ) -> tuple[list[float], list[float], np.ndarray, np.ndarray]:
@@ -84,16 +101,8 @@ def trajectories_from(
         real_states.append(obs)
         if terminated:
             break
-    state, dream_rewards, dream_states = start.clone(), [], []
-    members = np.random.default_rng(0)  # an ensemble's draws of members (dream_member "random" or "elite")
-    for _ in range(horizon):
-        action, _ = agent.predict(state[0].numpy(), deterministic=deterministic)
-        state, reward, terminated, _ = agent.dynamics.step(state, th.as_tensor(action)[None], members)
-        dream_rewards.append(float(reward[0]))
-        dream_states.append(state[0].numpy())
-        if bool(terminated[0]):
-            break
-    return real_rewards, dream_rewards, np.array(real_states), np.array(dream_states)
+    dream_rewards, dream_states, _ = dream_from(agent, start, horizon, deterministic)
+    return real_rewards, dream_rewards, np.array(real_states), dream_states
 
 
 def returns_from(agent: MIAgent, env: gym.Env, start: th.Tensor, horizon: int, deterministic: bool) -> tuple[float, float]:

@@ -19,7 +19,7 @@ The real episodes reset with seeds 200, 201, ... (not the sweeps' evaluation epi
 import gymnasium as gym
 import numpy as np
 import torch as th
-from dream_gap import checkpoint_parser, load_checkpoint
+from dream_gap import checkpoint_parser, dream_from, load_checkpoint
 from report import append_row
 
 from sb3_mi import MIAgent
@@ -37,22 +37,13 @@ def real_episode(agent: MIAgent, env: gym.Env, seed: int) -> tuple[np.ndarray, l
     return np.array(states), rewards, bool(terminated)
 
 
-def dream_episode(agent: MIAgent, start: np.ndarray, max_steps: int) -> tuple[np.ndarray, bool]:
-    """:return: The states of the policy's dream from the real state ``start`` (at most ``max_steps``), whether it ended"""
-    state, members, states = th.as_tensor(start, dtype=th.float32)[None], np.random.default_rng(0), []
-    for _ in range(max_steps):
-        action, _ = agent.predict(state[0].numpy(), deterministic=True)
-        state, _, terminated, _ = agent.dynamics.step(state, th.as_tensor(action)[None], members)
-        states.append(state[0].numpy())
-        if bool(terminated[0]):
-            return np.array(states), True
-    return np.array(states), False
-
-
-def dream_steps_to_end(agent: MIAgent, start: np.ndarray, max_steps: int) -> int | None:
-    """:return: The policy steps from the real state ``start`` until the dream terminates (None: not in ``max_steps``)"""
-    states, terminated = dream_episode(agent, start, max_steps)
-    return len(states) if terminated else None
+def dream_steps_to_end(agent: MIAgent, start: np.ndarray, max_steps: int) -> tuple[int | None, np.ndarray]:
+    """
+    :return: The policy steps from the real state ``start`` until the dream terminates (None: not in ``max_steps``),
+        and the dream's states
+    """
+    _, states, terminated = dream_from(agent, th.as_tensor(start, dtype=th.float32)[None], max_steps, deterministic=True)
+    return (len(states) if terminated else None), states
 
 
 def distance_to_data(agent: MIAgent, states: np.ndarray) -> np.ndarray:
@@ -81,11 +72,11 @@ def main() -> None:
         length = len(rewards)
         end = "terminated" if terminated else "truncated"
         print(f"episode {episode}: {length} real steps, return {sum(rewards):.1f}, {end}")
-        dream_states, _ = dream_episode(agent, states[0], args.max_steps)
-        off_real, off_dream = distance_to_data(agent, states).max(), distance_to_data(agent, dream_states).max()
+        starts = list(range(0, length, args.every))  # the first is the reset
+        ends = [dream_steps_to_end(agent, states[t], args.max_steps) for t in starts]
+        dream = [end for end, _ in ends]
+        off_real, off_dream = distance_to_data(agent, states).max(), distance_to_data(agent, ends[0][1]).max()
         print(f"  farthest from the real data (in data stds), from the reset: real {off_real:.2f}, dream {off_dream:.2f}")
-        starts = list(range(0, length, args.every))
-        dream = [dream_steps_to_end(agent, states[t], args.max_steps) for t in starts]
         real = [length - t if terminated else None for t in starts]
         for t, r, d in zip(starts, real, dream, strict=True):
             print(f"  from real step {t:4d}: real ends in {r if r is not None else '-':>4} steps, dream in {d or '-':>4}")
