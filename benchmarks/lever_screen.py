@@ -47,6 +47,9 @@ LEVERS: dict[str, str] = {
     # Real data per generation, the table's N, n_transition and n_policy a generation (SLBO collects 10,000 a stage)
     "real_4000": "n_real_steps=4000",
     "real_10000": "n_real_steps=10000",
+    # The two together: the ensemble's recoveries from flips (seeds 0 and 1 of HalfCheetah got back up) at real_4000's
+    # cost a real step, the one setting whose 100k runs fit the hour of one core
+    "ensemble_4000": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000",
     # The l2 term on the last q generations, Algorithm 1 line 8 read literally (MIAgent's default: all real data)
     "l2_queue": "l2_data=queue",
     # What lifted the zoo's TRPO on HalfCheetah (trpo.yml): normalised observations and rewards (in the dream),
