@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from dream_gap import checkpoint_parser, load_checkpoint
+from dream_gap import checkpoint_parser, load_checkpoint, one_step_error
 from report import append_row
 
 from sb3_mi import MIAgent
@@ -63,12 +63,9 @@ def main() -> None:
     agent = load_checkpoint(args)
     episode = real_episode(agent, args.eval_seed, args.max_steps)
     ensemble = fitted_ensemble(agent, args.n_models, args.fit_steps)
-    std = agent.transition.obs_normalizer.std
     with th.no_grad():
         along = member_disagreement(ensemble, ensemble.member_means(episode["obs"], episode["actions"]))
-        error = ((agent.transition.predict_mean(episode["obs"], episode["actions"]) - episode["next_obs"]).abs() / std).mean(
-            -1
-        )
+        error = one_step_error(agent, episode["obs"], episode["actions"], episode["next_obs"]).mean(-1)
         data_obs, data_actions, _ = agent.real_data.sample_transitions(2000)
         on_data = member_disagreement(ensemble, ensemble.member_means(data_obs, data_actions))
     p99 = float(on_data.quantile(0.99))

@@ -67,6 +67,16 @@ def set_env_state(env: gym.Env, obs: np.ndarray) -> None:
         raise ValueError(f"{sim.spec.id}: setting the state did not reproduce the observation")
 
 
+@th.no_grad()
+def one_step_error(agent: MIAgent, obs: th.Tensor, actions: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
+    """
+    :return: The model's one-step error on real transitions, per transition and state dimension: the distance between
+        its mean prediction (the members' mean) and the real next state, in units of the state's std, (n, obs_dim)
+    """
+    obs, actions, next_obs = (th.as_tensor(x, dtype=th.float64) for x in (obs, actions, next_obs))
+    return (agent.transition.predict_mean(obs, actions) - next_obs).abs() / agent.transition.obs_normalizer.std
+
+
 def dream_from(agent: MIAgent, start: th.Tensor, horizon: int, deterministic: bool) -> tuple[list[float], np.ndarray, bool]:
     """
     :return: The rewards and the states of ``horizon`` policy steps from the state ``start`` (1, obs_dim) in the dream,

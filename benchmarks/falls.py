@@ -7,7 +7,8 @@ about the fall: a policy that still falls then does so because falling pays unde
 hides the fall. The dream is deterministic for a single model (the Gaussian's mean), so one rollout a start suffices
 (an ensemble's members are drawn with a fixed generator). Beside it, how far from the real data the real episode
 and the dream from its reset go (the nearest real state, in units of the data's std): a dream that stays on the data
-while the real episode leaves them smooths away what the real env does::
+while the real episode leaves them smooths away what the real env does. And the model's one-step error on the real
+transitions of the last ``--every`` steps before a fall, beside its error on the steps before them::
 
     python benchmarks/falls.py --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/entry/Hopper-v5_mi_0 \
         --env Hopper-v5 --episodes 3
@@ -19,22 +20,26 @@ The real episodes reset with seeds 200, 201, ... (not the sweeps' evaluation epi
 import gymnasium as gym
 import numpy as np
 import torch as th
-from dream_gap import checkpoint_parser, dream_from, load_checkpoint
+from dream_gap import checkpoint_parser, dream_from, load_checkpoint, one_step_error
 from report import append_row
 
 from sb3_mi import MIAgent
 
 
-def real_episode(agent: MIAgent, env: gym.Env, seed: int) -> tuple[np.ndarray, list[float], bool]:
-    """:return: The states of one deterministic real episode (its first included), its rewards and whether it terminated"""
+def real_episode(agent: MIAgent, env: gym.Env, seed: int) -> tuple[np.ndarray, np.ndarray, list[float], bool]:
+    """
+    :return: The states of one deterministic real episode (its first included), its actions, its rewards and whether
+        it terminated
+    """
     obs, _ = env.reset(seed=seed)
-    states, rewards, terminated, truncated = [obs], [], False, False
+    states, actions, rewards, terminated, truncated = [obs], [], [], False, False
     while not (terminated or truncated):
         action, _ = agent.predict(obs, deterministic=True)
         obs, reward, terminated, truncated, _ = env.step(action)
         states.append(obs)
+        actions.append(action)
         rewards.append(float(reward))
-    return np.array(states), rewards, bool(terminated)
+    return np.array(states), np.array(actions), rewards, bool(terminated)
 
 
 def dream_steps_to_end(agent: MIAgent, start: np.ndarray, max_steps: int) -> tuple[int | None, np.ndarray]:
@@ -57,6 +62,25 @@ def distance_to_data(agent: MIAgent, states: np.ndarray) -> np.ndarray:
     return th.cat([th.cdist(chunk, (data - mean) / std).min(dim=1).values for chunk in scaled.split(256)]).numpy()
 
 
+def onset_error(agent: MIAgent, states: np.ndarray, actions: np.ndarray, window: int) -> dict[str, float | int]:
+    """
+    The model's error at the fall's onset: its one-step error (``dream_gap.one_step_error``) on the real transitions of
+    the last ``window`` steps of a terminated episode beside the steps before them. A model that is right step by step
+    up to the fall, yet whose dream does not fall, loses the fall by compounding; one whose error jumps there has not
+    learned the dynamics of the onset (rare in its data).
+
+    :return: ``onset_error`` and ``before_error`` (mean over steps and dimensions), the dimension with the largest mean
+        error over the last steps (``onset_worst_dim``) and that dimension's error there and before
+    """
+    errors = one_step_error(agent, states[:-1], actions, states[1:])
+    onset, before = errors[-window:], errors[:-window]
+    dim = int(onset.mean(dim=0).argmax())
+    return dict(
+        onset_error=float(onset.mean()), before_error=float(before.mean()), onset_worst_dim=dim,
+        onset_worst_dim_error=float(onset[:, dim].mean()), before_worst_dim_error=float(before[:, dim].mean()),
+    )  # fmt: skip
+
+
 def main() -> None:
     parser = checkpoint_parser(__doc__, "benchmarks/results/falls.jsonl")
     parser.add_argument("--episodes", type=int, default=3, help="deterministic real episodes")
@@ -68,7 +92,7 @@ def main() -> None:
     env = gym.make(args.env)
     row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "episodes": []}
     for episode in range(args.episodes):
-        states, rewards, terminated = real_episode(agent, env, 200 + episode)
+        states, actions, rewards, terminated = real_episode(agent, env, 200 + episode)
         length = len(rewards)
         end = "terminated" if terminated else "truncated"
         print(f"episode {episode}: {length} real steps, return {sum(rewards):.1f}, {end}")
@@ -82,6 +106,12 @@ def main() -> None:
             print(f"  from real step {t:4d}: real ends in {r if r is not None else '-':>4} steps, dream in {d or '-':>4}")
         episode_row = {"length": length, "return": sum(rewards), "terminated": terminated}
         episode_row.update(real_off_data=float(off_real), dream_off_data=float(off_dream))
+        if terminated and length > args.every:
+            episode_row.update(onset_error(agent, states, actions, args.every))
+            onset, before, dim = (episode_row[k] for k in ("onset_error", "before_error", "onset_worst_dim"))
+            print(f"  one-step model error (state stds, mean over dims): the last {args.every} steps {onset:.3f}, before"
+                  f" {before:.3f}; the worst dimension in the last steps {dim} ({episode_row['onset_worst_dim_error']:.3f}"
+                  f" against {episode_row['before_worst_dim_error']:.3f} before)")  # fmt: skip
         row["episodes"].append({**episode_row, "starts": starts, "real": real, "dream": dream})
     pairs = [pair for ep in row["episodes"] for pair in zip(ep["real"], ep["dream"], strict=True)]
     errors = [d - r for r, d in pairs if r is not None and d is not None]

@@ -260,6 +260,25 @@ def test_falls_distance_to_data_is_in_data_stds():
     assert np.allclose(distances, [0.0, 2.0 / std[1], 2.0 / std[0]])
 
 
+def test_one_step_error_is_the_mean_prediction_error_in_state_stds():
+    import torch as th
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from dream_gap import one_step_error
+
+    class Agent:  # predicts s + a; the state's stds are (2, 0.5)
+        class transition:
+            obs_normalizer = type("Normalizer", (), {"std": th.tensor([2.0, 0.5], dtype=th.float64)})
+
+            @staticmethod
+            def predict_mean(obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+                return obs + actions
+
+    obs, actions, next_obs = np.zeros((2, 2)), np.array([[1.0, 1.0], [0.0, 0.0]]), np.array([[0.0, 2.0], [1.0, 0.0]])
+    errors = one_step_error(Agent(), obs, actions, next_obs)  # |(1, 1) - (0, 2)| and |(0, 0) - (1, 0)|, over the stds
+    assert np.allclose(errors.numpy(), [[0.5, 2.0], [0.5, 0.0]])
+
+
 def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
     tiny_checkpoint(tmp_path)
     out = tmp_path / "falls.jsonl"
@@ -272,4 +291,7 @@ def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
         assert episode["real"] == [episode["length"] - t for t in episode["starts"]]
         assert episode["real_off_data"] >= 0 and episode["dream_off_data"] >= 0
         assert all(d is None or 1 <= d <= 50 for d in episode["dream"])
+        if episode["length"] > 2:  # the model's one-step error over the last 2 steps beside the steps before
+            assert episode["onset_error"] >= 0 and episode["before_error"] >= 0 and 0 <= episode["onset_worst_dim"] < 4
+            assert episode["onset_worst_dim_error"] >= episode["onset_error"]
     assert row["missed"] == sum(d is None for episode in row["episodes"] for d in episode["dream"])
