@@ -11,11 +11,13 @@ while the real episode leaves them smooths away what the real env does. And the 
 transitions of the last ``--every`` steps before a fall, beside its error on the steps before them::
 
     python benchmarks/falls.py --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/entry/Hopper-v5_mi_0 \
-        --env Hopper-v5 --episodes 3
+        --env Hopper-v5 --episodes 3 --plot docs/falls_Hopper-v5_entry_0.png
 
 ``--checkpoint`` is the path without suffix of an MIAgent zip and its real data (as ``benchmarks/dream_gap.py``).
 The real episodes reset with seeds 200, 201, ... (not the sweeps' evaluation episodes).
 """
+
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -62,17 +64,17 @@ def distance_to_data(agent: MIAgent, states: np.ndarray) -> np.ndarray:
     return th.cat([th.cdist(chunk, (data - mean) / std).min(dim=1).values for chunk in scaled.split(256)]).numpy()
 
 
-def onset_error(agent: MIAgent, states: np.ndarray, actions: np.ndarray, window: int) -> dict[str, float | int]:
+def onset_error(errors: th.Tensor, window: int) -> dict[str, float | int]:
     """
-    The model's error at the fall's onset: its one-step error (``dream_gap.one_step_error``) on the real transitions of
-    the last ``window`` steps of a terminated episode beside the steps before them. A model that is right step by step
-    up to the fall, yet whose dream does not fall, loses the fall by compounding; one whose error jumps there has not
-    learned the dynamics of the onset (rare in its data).
+    The model's error at the fall's onset: its one-step error on the real transitions of the last ``window`` steps of a
+    terminated episode beside the steps before them. A model that is right step by step up to the fall, yet whose
+    dream does not fall, loses the fall by compounding; one whose error jumps there has not learned the dynamics of the
+    onset (rare in its data).
 
+    :param errors: ``dream_gap.one_step_error`` along the episode, (steps, obs_dim), more than ``window`` steps
     :return: ``onset_error`` and ``before_error`` (mean over steps and dimensions), the dimension with the largest mean
         error over the last steps (``onset_worst_dim``) and that dimension's error there and before
     """
-    errors = one_step_error(agent, states[:-1], actions, states[1:])
     onset, before = errors[-window:], errors[:-window]
     dim = int(onset.mean(dim=0).argmax())
     return dict(
@@ -81,11 +83,50 @@ def onset_error(agent: MIAgent, states: np.ndarray, actions: np.ndarray, window:
     )  # fmt: skip
 
 
+def plot_falls(row: dict, path: str, max_steps: int) -> str:
+    """
+    Draw, per real episode of ``row``, the model's one-step error against the steps to the real end (top), and for each
+    start the dream's steps to its end against the real ones (bottom; a dream that does not end is drawn at
+    ``max_steps``, crossed).
+
+    :return: ``path``
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 7))
+    for i, episode in enumerate(row["episodes"]):
+        error = np.array(episode["one_step_error"])
+        top.plot(np.arange(len(error)) - len(error), error, color=f"C{i}", label=f"episode {i} ({episode['length']} steps)")
+        ends = [(r, d) for r, d in zip(episode["real"], episode["dream"], strict=True) if r is not None]
+        bottom.scatter([r for r, d in ends if d is not None], [d for r, d in ends if d is not None], color=f"C{i}")
+        bottom.scatter(
+            [r for r, d in ends if d is None], [max_steps] * sum(d is None for _, d in ends), color=f"C{i}", marker="x"
+        )
+    top.set(
+        yscale="log", xlabel="steps before the real episode's end", ylabel="one-step model error\n(state stds, mean over dims)"
+    )
+    top.legend()
+    longest = max(episode["length"] for episode in row["episodes"])
+    bottom.plot([0, longest], [0, longest], color="gray", ls="--", label="the dream ends where the real episode does")
+    bottom.set(xlabel="real steps to the end, from the start", ylabel=f"dream steps to the end (x: none in {max_steps})")
+    bottom.legend()
+    checkpoint = Path(row["checkpoint"])
+    fig.suptitle(f"{row['env']}, {checkpoint.parent.name}/{checkpoint.name}, {row['real_steps']} real steps")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main() -> None:
     parser = checkpoint_parser(__doc__, "benchmarks/results/falls.jsonl")
     parser.add_argument("--episodes", type=int, default=3, help="deterministic real episodes")
     parser.add_argument("--every", type=int, default=25, help="steps between the dream's starts along a real episode")
     parser.add_argument("--max-steps", type=int, default=1000, help="longest dream rollout")
+    parser.add_argument("--plot", default=None, help="write the one-step error and the ends of both worlds to this PNG")
     args = parser.parse_args()
     agent = load_checkpoint(args)
     agent.transition.eval()
@@ -106,8 +147,10 @@ def main() -> None:
             print(f"  from real step {t:4d}: real ends in {r if r is not None else '-':>4} steps, dream in {d or '-':>4}")
         episode_row = {"length": length, "return": sum(rewards), "terminated": terminated}
         episode_row.update(real_off_data=float(off_real), dream_off_data=float(off_dream))
+        errors = one_step_error(agent, states[:-1], actions, states[1:])
+        episode_row["one_step_error"] = [round(float(e), 5) for e in errors.mean(dim=1)]
         if terminated and length > args.every:
-            episode_row.update(onset_error(agent, states, actions, args.every))
+            episode_row.update(onset_error(errors, args.every))
             onset, before, dim = (episode_row[k] for k in ("onset_error", "before_error", "onset_worst_dim"))
             print(f"  one-step model error (state stds, mean over dims): the last {args.every} steps {onset:.3f}, before"
                   f" {before:.3f}; the worst dimension in the last steps {dim} ({episode_row['onset_worst_dim_error']:.3f}"
@@ -121,6 +164,8 @@ def main() -> None:
         row["dream_minus_real_median"], row["dream_minus_real_max"] = float(np.median(errors)), float(np.max(errors))
         print(f"dream's end minus the real one, where both end: median {np.median(errors):+.0f} steps, max {max(errors):+d}")
     append_row(args.out, row)
+    if args.plot:
+        print("wrote", plot_falls(row, args.plot, args.max_steps))
 
 
 if __name__ == "__main__":

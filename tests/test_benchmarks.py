@@ -279,11 +279,27 @@ def test_one_step_error_is_the_mean_prediction_error_in_state_stds():
     assert np.allclose(errors.numpy(), [[0.5, 2.0], [0.5, 0.0]])
 
 
+def test_falls_onset_error_compares_the_last_steps_with_the_ones_before():
+    import torch as th
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from falls import onset_error
+
+    errors = th.tensor([[0.1, 0.2], [0.1, 0.0], [0.3, 0.1], [0.5, 0.1]])  # the last 2 steps: dimension 0 errs most
+    result = onset_error(errors, window=2)
+    assert (
+        result["onset_worst_dim"] == 0 and np.isclose(result["onset_error"], 0.25) and np.isclose(result["before_error"], 0.1)
+    )
+    assert np.isclose(result["onset_worst_dim_error"], 0.4) and np.isclose(result["before_worst_dim_error"], 0.1)
+
+
 def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
     tiny_checkpoint(tmp_path)
     out = tmp_path / "falls.jsonl"
     args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "InvertedPendulum-v5", "--episodes", "2", "--every", "2"]
-    stdout = run("falls.py", *args, "--max-steps", "50", "--out", str(out), cwd=tmp_path)
+    stdout = run(
+        "falls.py", *args, "--max-steps", "50", "--out", str(out), "--plot", str(tmp_path / "falls.png"), cwd=tmp_path
+    )
     row = json.loads(out.read_text())
     assert row["real_steps"] == 200 and len(row["episodes"]) == 2 and "episode 1:" in stdout
     for episode in row["episodes"]:  # a tiny policy drops the pole within 1000 steps: every start has a real end
@@ -291,7 +307,9 @@ def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
         assert episode["real"] == [episode["length"] - t for t in episode["starts"]]
         assert episode["real_off_data"] >= 0 and episode["dream_off_data"] >= 0
         assert all(d is None or 1 <= d <= 50 for d in episode["dream"])
+        assert len(episode["one_step_error"]) == episode["length"] and min(episode["one_step_error"]) >= 0
         if episode["length"] > 2:  # the model's one-step error over the last 2 steps beside the steps before
             assert episode["onset_error"] >= 0 and episode["before_error"] >= 0 and 0 <= episode["onset_worst_dim"] < 4
             assert episode["onset_worst_dim_error"] >= episode["onset_error"]
     assert row["missed"] == sum(d is None for episode in row["episodes"] for d in episode["dream"])
+    assert (tmp_path / "falls.png").stat().st_size > 0
