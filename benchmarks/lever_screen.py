@@ -20,7 +20,7 @@ import argparse
 import shlex
 import subprocess
 import sys
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -168,10 +168,10 @@ def main(argv: list[str] | None = None) -> None:
         jobs = [(env, lever, seed) for seed in args.seeds for env in args.envs for lever in runs]
         gap_args = shlex.split(args.gap_args)
         with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(run_job, *job, args.budgets, args.out_dir, args.tiny, gap_args) for job in jobs]
-            for job, future in zip(jobs, futures, strict=True):
+            futures = {pool.submit(run_job, *job, args.budgets, args.out_dir, args.tiny, gap_args): job for job in jobs}
+            for future in as_completed(futures):  # as each run ends, not in the order they were submitted
                 future.result()
-                print(f"done: {' '.join(map(str, job))}", flush=True)
+                print(f"done: {' '.join(map(str, futures[future]))}", flush=True)
     report(args.out_dir, args.envs, levers, args.plot)
 
 
