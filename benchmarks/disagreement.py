@@ -45,6 +45,7 @@ def fitted_ensemble(agent: MIAgent, n_models: int, n_steps: int) -> GaussianTran
     """:return: K transitions with the agent's architecture and normaliser, fitted by the l2 loss to all its real data"""
     ensemble = GaussianTransition(agent.observation_space, agent.action_space, **agent.transition_kwargs, n_models=n_models)
     ensemble.obs_normalizer.load_state_dict(agent.transition.obs_normalizer.state_dict())
+    ensemble.moved.copy_(agent.transition.moved)  # the dimensions that never moved within a real transition stay put
     fit = ModelImitation(ensemble, Critic(ensemble), agent.dynamics.termination_fn, horizon=agent.horizon,
                          batch_size=agent.model_batch_size, eta=agent.eta, model_loss="l2", l2_data="all")  # fmt: skip
     fit.train()
@@ -65,7 +66,7 @@ def main() -> None:
     ensemble = fitted_ensemble(agent, args.n_models, args.fit_steps)
     with th.no_grad():
         along = member_disagreement(ensemble, ensemble.member_means(episode["obs"], episode["actions"]))
-        error = one_step_error(agent, episode["obs"], episode["actions"], episode["next_obs"]).mean(-1)
+        error = one_step_error(agent.transition, episode["obs"], episode["actions"], episode["next_obs"]).mean(-1)
         data_obs, data_actions, _ = agent.real_data.sample_transitions(2000)
         on_data = member_disagreement(ensemble, ensemble.member_means(data_obs, data_actions))
     p99 = float(on_data.quantile(0.99))

@@ -21,6 +21,7 @@ import torch as th
 from report import append_row
 
 from sb3_mi import MIAgent
+from sb3_mi.dynamics import GaussianTransition
 
 
 def checkpoint_parser(description: str, out: str) -> argparse.ArgumentParser:
@@ -68,13 +69,14 @@ def set_env_state(env: gym.Env, obs: np.ndarray) -> None:
 
 
 @th.no_grad()
-def one_step_error(agent: MIAgent, obs: th.Tensor, actions: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
+def one_step_error(transition: GaussianTransition, obs: th.Tensor, actions: th.Tensor, next_obs: th.Tensor) -> th.Tensor:
     """
-    :return: The model's one-step error on real transitions, per transition and state dimension: the distance between
-        its mean prediction (the members' mean) and the real next state, in units of the state's std, (n, obs_dim)
+    :param transition: The model (an agent's ``transition``)
+    :return: Its one-step error on real transitions, per transition and state dimension: the distance between its mean
+        prediction (the members' mean) and the real next state, in units of the state's std, (n, obs_dim)
     """
     obs, actions, next_obs = (th.as_tensor(x, dtype=th.float64) for x in (obs, actions, next_obs))
-    return (agent.transition.predict_mean(obs, actions) - next_obs).abs() / agent.transition.obs_normalizer.std
+    return (transition.predict_mean(obs, actions) - next_obs).abs() / transition.obs_normalizer.std
 
 
 def dream_from(agent: MIAgent, start: th.Tensor, horizon: int, deterministic: bool) -> tuple[list[float], np.ndarray, bool]:

@@ -8,7 +8,8 @@ hides the fall. The dream is deterministic for a single model (the Gaussian's me
 (an ensemble's members are drawn with a fixed generator). Beside it, how far from the real data the real episode
 and the dream from its reset go (the nearest real state, in units of the data's std): a dream that stays on the data
 while the real episode leaves them smooths away what the real env does. And the model's one-step error on the real
-transitions of the last ``--every`` steps before a fall, beside its error on the steps before them::
+transitions of the last ``--every`` steps before a fall, beside its error on the steps before them (and, with
+``--refit-steps``, the same for a fresh model of the same network fitted to the same real data by the L2 term alone)::
 
     python benchmarks/falls.py --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/entry/Hopper-v5_mi_0 \
         --env Hopper-v5 --episodes 3 --plot docs/falls_Hopper-v5_entry_0.png
@@ -22,6 +23,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch as th
+from disagreement import fitted_ensemble
 from dream_gap import checkpoint_parser, dream_from, load_checkpoint, one_step_error
 from report import append_row
 
@@ -126,11 +128,13 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3, help="deterministic real episodes")
     parser.add_argument("--every", type=int, default=25, help="steps between the dream's starts along a real episode")
     parser.add_argument("--max-steps", type=int, default=1000, help="longest dream rollout")
+    parser.add_argument("--refit-steps", type=int, default=0, help="also a fresh model fitted by the L2 term alone, steps")
     parser.add_argument("--plot", default=None, help="write the one-step error and the ends of both worlds to this PNG")
     args = parser.parse_args()
     agent = load_checkpoint(args)
     agent.transition.eval()
     env = gym.make(args.env)
+    refit = fitted_ensemble(agent, 1, args.refit_steps) if args.refit_steps else None
     row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "episodes": []}
     for episode in range(args.episodes):
         states, actions, rewards, terminated = real_episode(agent, env, 200 + episode)
@@ -147,7 +151,7 @@ def main() -> None:
             print(f"  from real step {t:4d}: real ends in {r if r is not None else '-':>4} steps, dream in {d or '-':>4}")
         episode_row = {"length": length, "return": sum(rewards), "terminated": terminated}
         episode_row.update(real_off_data=float(off_real), dream_off_data=float(off_dream))
-        errors = one_step_error(agent, states[:-1], actions, states[1:])
+        errors = one_step_error(agent.transition, states[:-1], actions, states[1:])
         episode_row["one_step_error"] = [round(float(e), 5) for e in errors.mean(dim=1)]
         if terminated and length > args.every:
             episode_row.update(onset_error(errors, args.every))
@@ -155,6 +159,13 @@ def main() -> None:
             print(f"  one-step model error (state stds, mean over dims): the last {args.every} steps {onset:.3f}, before"
                   f" {before:.3f}; the worst dimension in the last steps {dim} ({episode_row['onset_worst_dim_error']:.3f}"
                   f" against {episode_row['before_worst_dim_error']:.3f} before)")  # fmt: skip
+            if refit is not None:  # is the error the model imitation's, or any fit's of this network to these data?
+                refit_errors = onset_error(one_step_error(refit, states[:-1], actions, states[1:]), args.every)
+                episode_row.update(
+                    refit_onset_error=refit_errors["onset_error"], refit_before_error=refit_errors["before_error"]
+                )
+                print(f"  a fresh model fitted by the L2 term alone ({args.refit_steps} steps): the last {args.every} steps"
+                      f" {refit_errors['onset_error']:.3f}, before {refit_errors['before_error']:.3f}")  # fmt: skip
         row["episodes"].append({**episode_row, "starts": starts, "real": real, "dream": dream})
     pairs = [pair for ep in row["episodes"] for pair in zip(ep["real"], ep["dream"], strict=True)]
     errors = [d - r for r, d in pairs if r is not None and d is not None]

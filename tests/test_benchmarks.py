@@ -266,16 +266,15 @@ def test_one_step_error_is_the_mean_prediction_error_in_state_stds():
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from dream_gap import one_step_error
 
-    class Agent:  # predicts s + a; the state's stds are (2, 0.5)
-        class transition:
-            obs_normalizer = type("Normalizer", (), {"std": th.tensor([2.0, 0.5], dtype=th.float64)})
+    class Transition:  # predicts s + a; the state's stds are (2, 0.5)
+        obs_normalizer = type("Normalizer", (), {"std": th.tensor([2.0, 0.5], dtype=th.float64)})
 
-            @staticmethod
-            def predict_mean(obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-                return obs + actions
+        @staticmethod
+        def predict_mean(obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+            return obs + actions
 
     obs, actions, next_obs = np.zeros((2, 2)), np.array([[1.0, 1.0], [0.0, 0.0]]), np.array([[0.0, 2.0], [1.0, 0.0]])
-    errors = one_step_error(Agent(), obs, actions, next_obs)  # |(1, 1) - (0, 2)| and |(0, 0) - (1, 0)|, over the stds
+    errors = one_step_error(Transition(), obs, actions, next_obs)  # |(1, 1) - (0, 2)| and |(0, 0) - (1, 0)|, over the stds
     assert np.allclose(errors.numpy(), [[0.5, 2.0], [0.5, 0.0]])
 
 
@@ -298,7 +297,17 @@ def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
     out = tmp_path / "falls.jsonl"
     args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "InvertedPendulum-v5", "--episodes", "2", "--every", "2"]
     stdout = run(
-        "falls.py", *args, "--max-steps", "50", "--out", str(out), "--plot", str(tmp_path / "falls.png"), cwd=tmp_path
+        "falls.py",
+        *args,
+        "--max-steps",
+        "50",
+        "--refit-steps",
+        "5",
+        "--out",
+        str(out),
+        "--plot",
+        str(tmp_path / "falls.png"),
+        cwd=tmp_path,
     )
     row = json.loads(out.read_text())
     assert row["real_steps"] == 200 and len(row["episodes"]) == 2 and "episode 1:" in stdout
@@ -311,5 +320,6 @@ def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
         if episode["length"] > 2:  # the model's one-step error over the last 2 steps beside the steps before
             assert episode["onset_error"] >= 0 and episode["before_error"] >= 0 and 0 <= episode["onset_worst_dim"] < 4
             assert episode["onset_worst_dim_error"] >= episode["onset_error"]
+            assert episode["refit_onset_error"] >= 0 and episode["refit_before_error"] >= 0
     assert row["missed"] == sum(d is None for episode in row["episodes"] for d in episode["dream"])
     assert (tmp_path / "falls.png").stat().st_size > 0
