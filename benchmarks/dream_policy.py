@@ -4,7 +4,7 @@ Can a policy learn in this model? The model of a saved MIAgent is frozen and a p
 It separates the two ways MI can fail at a budget: a model in which no policy does well (the dream's fault), or a
 model in which a policy does well but the one MI trained in the loop does not (the fault of training in the loop).
 
-    python benchmarks/dream_policy.py --checkpoint /work/ckpt/pendulum/Pendulum-v1_mi_2 --env Pendulum-v1 \
+    python benchmarks/dream_policy.py --checkpoint /work/ckpt/pendulum/Pendulum-v1_mi_2 --env Pendulum-v1 \\
         --policies own fresh zoo --project on
 
 The policies: ``own``, the agent's own policy and inner TRPO, continued; ``fresh``, a new policy with the agent's

@@ -11,7 +11,7 @@ while the real episode leaves them smooths away what the real env does. And the 
 transitions of the last ``--every`` steps before a fall, beside its error on the steps before them (and, with
 ``--refit-steps``, the same for a fresh model of the same network fitted to the same real data by the L2 term alone)::
 
-    python benchmarks/falls.py --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/entry/Hopper-v5_mi_0 \
+    python benchmarks/falls.py --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/entry/Hopper-v5_mi_0 \\
         --env Hopper-v5 --episodes 3 --plot docs/falls_Hopper-v5_entry_0.png
 
 ``--checkpoint`` is the path without suffix of an MIAgent zip and its real data (as ``benchmarks/dream_gap.py``).

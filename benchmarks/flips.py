@@ -8,7 +8,7 @@ checkpoints; with ``--episodes N``, the checkpoint's own deterministic policy al
 10000, 10001, ..., whatever the run's seed: not the sweeps' evaluation episodes), and its share on its back and return
 are printed beside::
 
-    python benchmarks/flips.py --episodes 2 \
+    python benchmarks/flips.py --episodes 2 \\
         --checkpoints benchmarks/results/screen/HalfCheetah-v5/ckpt/entry/HalfCheetah-v5_mi_0
 """
 
