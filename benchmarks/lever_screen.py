@@ -68,6 +68,9 @@ LEVERS: dict[str, str] = {
     # 0.99, 57% under 0.995 and 24% under 0.999; standing for 1000 steps is worth 38%, 54% and 127% of hop-and-fall.
     # 0.995 charges for the fall without making standing pay more than hopping
     "discount_995": "gamma=0.995",
+    # ... at 4,000 real steps a generation, where Hopper's dream falls when the real hopper does (falls.py on
+    # real_4000 and ensemble_4000 at 30k: a median of -16 and +1 steps) and its policies still fall at 146-150 steps
+    "discount_995_4000": "gamma=0.995 n_real_steps=4000",
 }
 
 
