@@ -151,21 +151,21 @@ def main() -> None:
             print(f"  from real step {t:4d}: real ends in {r if r is not None else '-':>4} steps, dream in {d or '-':>4}")
         episode_row = {"length": length, "return": sum(rewards), "terminated": terminated}
         episode_row.update(real_off_data=float(off_real), dream_off_data=float(off_dream))
-        errors = one_step_error(agent.transition, states[:-1], actions, states[1:])
-        episode_row["one_step_error"] = [round(float(e), 5) for e in errors.mean(dim=1)]
+        model_errors = one_step_error(agent.transition, states[:-1], actions, states[1:])
+        episode_row["one_step_error"] = [round(float(e), 5) for e in model_errors.mean(dim=1)]
         if terminated and length > args.every:
-            episode_row.update(onset_error(errors, args.every))
+            episode_row.update(onset_error(model_errors, args.every))
             onset, before, dim = (episode_row[k] for k in ("onset_error", "before_error", "onset_worst_dim"))
             print(f"  one-step model error (state stds, mean over dims): the last {args.every} steps {onset:.3f}, before"
                   f" {before:.3f}; the worst dimension in the last steps {dim} ({episode_row['onset_worst_dim_error']:.3f}"
                   f" against {episode_row['before_worst_dim_error']:.3f} before)")  # fmt: skip
             if refit is not None:  # is the error the model imitation's, or any fit's of this network to these data?
-                refit_errors = onset_error(one_step_error(refit, states[:-1], actions, states[1:]), args.every)
+                refit_onset = onset_error(one_step_error(refit, states[:-1], actions, states[1:]), args.every)
                 episode_row.update(
-                    refit_onset_error=refit_errors["onset_error"], refit_before_error=refit_errors["before_error"]
+                    refit_onset_error=refit_onset["onset_error"], refit_before_error=refit_onset["before_error"]
                 )
                 print(f"  a fresh model fitted by the L2 term alone ({args.refit_steps} steps): the last {args.every} steps"
-                      f" {refit_errors['onset_error']:.3f}, before {refit_errors['before_error']:.3f}")  # fmt: skip
+                      f" {refit_onset['onset_error']:.3f}, before {refit_onset['before_error']:.3f}")  # fmt: skip
         row["episodes"].append({**episode_row, "starts": starts, "real": real, "dream": dream})
     pairs = [pair for ep in row["episodes"] for pair in zip(ep["real"], ep["dream"], strict=True)]
     errors = [d - r for r, d in pairs if r is not None and d is not None]
