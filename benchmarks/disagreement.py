@@ -11,34 +11,15 @@ ensemble's ``disagreement_truncate`` or ``disagreement_penalty`` would have stop
 
 from typing import Any
 
-import numpy as np
+import gymnasium as gym
 import torch as th
-from dream_gap import checkpoint_parser, load_checkpoint, one_step_error
+from dream_gap import checkpoint_parser, load_checkpoint, one_step_error, real_episode
 from report import append_row
 
 from sb3_mi import MIAgent
 from sb3_mi.dream import member_disagreement
 from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation
-
-
-def real_episode(agent: MIAgent, seed: int, max_steps: int) -> dict[str, th.Tensor]:
-    """:return: The states, actions and next states of one deterministic real episode of the agent's policy"""
-    env = agent.get_env()
-    assert env is not None
-    env.seed(seed)
-    obs, rows = env.reset(), []
-    for _ in range(max_steps):
-        action, _ = agent.predict(obs, deterministic=True)
-        next_obs, _, done, infos = env.step(action)
-        rows.append((obs[0], action[0], infos[0].get("terminal_observation", next_obs[0])))
-        obs = next_obs
-        if done[0]:
-            break
-    return {
-        name: th.as_tensor(np.stack([r[i] for r in rows]), dtype=th.float64)
-        for i, name in enumerate(("obs", "actions", "next_obs"))
-    }
 
 
 def fitted_ensemble(agent: MIAgent, n_models: int, n_steps: int) -> GaussianTransition:
@@ -62,7 +43,11 @@ def main() -> None:
     parser.add_argument("--plot", default=None, help="write the per-step curves to this PNG")
     args = parser.parse_args()
     agent = load_checkpoint(args)
-    episode = real_episode(agent, args.eval_seed, args.max_steps)
+    states, actions, _, _ = real_episode(agent, gym.make(args.env), args.eval_seed, args.max_steps)
+    episode = {
+        name: th.as_tensor(array, dtype=th.float64)
+        for name, array in (("obs", states[:-1]), ("actions", actions), ("next_obs", states[1:]))
+    }
     ensemble = fitted_ensemble(agent, args.n_models, args.fit_steps)
     with th.no_grad():
         along = member_disagreement(ensemble, ensemble.member_means(episode["obs"], episode["actions"]))

@@ -47,6 +47,27 @@ def load_checkpoint(args: argparse.Namespace) -> MIAgent:
     return agent
 
 
+def real_episode(
+    agent: MIAgent, env: gym.Env, seed: int, max_steps: int | None = None
+) -> tuple[np.ndarray, np.ndarray, list[float], bool]:
+    """
+    :param agent: Its policy acts, deterministic
+    :param env: The real gymnasium env, reset with ``seed``
+    :param max_steps: Stop after this many steps (None: at the episode's end)
+    :return: The states of one deterministic real episode (its first included), its actions, its rewards and whether
+        it terminated
+    """
+    obs, _ = env.reset(seed=seed)
+    states, actions, rewards, terminated, truncated = [obs], [], [], False, False
+    while not (terminated or truncated) and (max_steps is None or len(actions) < max_steps):
+        action, _ = agent.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        states.append(obs)
+        actions.append(action)
+        rewards.append(float(reward))
+    return np.array(states), np.array(actions), rewards, bool(terminated)
+
+
 def set_env_state(env: gym.Env, obs: np.ndarray) -> None:
     """
     Put the env in the state of an observation: a MuJoCo env whose observation is ``qpos[k:] ++ qvel`` (the excluded

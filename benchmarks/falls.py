@@ -24,26 +24,10 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from disagreement import fitted_ensemble
-from dream_gap import checkpoint_parser, dream_from, load_checkpoint, one_step_error
+from dream_gap import checkpoint_parser, dream_from, load_checkpoint, one_step_error, real_episode
 from report import append_row
 
 from sb3_mi import MIAgent
-
-
-def real_episode(agent: MIAgent, env: gym.Env, seed: int) -> tuple[np.ndarray, np.ndarray, list[float], bool]:
-    """
-    :return: The states of one deterministic real episode (its first included), its actions, its rewards and whether
-        it terminated
-    """
-    obs, _ = env.reset(seed=seed)
-    states, actions, rewards, terminated, truncated = [obs], [], [], False, False
-    while not (terminated or truncated):
-        action, _ = agent.predict(obs, deterministic=True)
-        obs, reward, terminated, truncated, _ = env.step(action)
-        states.append(obs)
-        actions.append(action)
-        rewards.append(float(reward))
-    return np.array(states), np.array(actions), rewards, bool(terminated)
 
 
 def dream_steps_to_end(agent: MIAgent, start: np.ndarray, max_steps: int) -> tuple[int | None, np.ndarray]:

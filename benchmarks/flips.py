@@ -17,6 +17,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from dream_gap import real_episode
 from report import append_row
 from stable_baselines3.common.save_util import load_from_pkl
 
@@ -50,14 +51,9 @@ def policy_flips(checkpoint: Path, episodes: int) -> tuple[float, float]:
     agent, env = MIAgent.load(checkpoint.with_name(checkpoint.name + ".zip"), device="cpu"), gym.make("HalfCheetah-v5")
     flipped, steps, returns = 0, 0, []
     for episode in range(episodes):
-        obs, _ = env.reset(seed=10000 + episode)
-        done, total = False, 0.0
-        while not done:
-            action, _ = agent.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = env.step(action)
-            flipped, steps, total = flipped + int(abs(obs[PITCH]) > np.pi / 2), steps + 1, total + float(reward)
-            done = terminated or truncated
-        returns.append(total)
+        states, _, rewards, _ = real_episode(agent, env, 10000 + episode)
+        flipped, steps = flipped + int(np.sum(np.abs(states[1:, PITCH]) > np.pi / 2)), steps + len(rewards)
+        returns.append(sum(rewards))
     env.close()
     return flipped / steps, float(np.mean(returns))
 
