@@ -278,6 +278,27 @@ def test_one_step_error_is_the_mean_prediction_error_in_state_stds():
     assert np.allclose(errors.numpy(), [[0.5, 2.0], [0.5, 0.0]])
 
 
+def test_real_episode_keeps_the_first_state_and_stops_at_max_steps():
+    import gymnasium as gym
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from dream_gap import real_episode
+
+    class Agent:  # pushes the cart hard right: InvertedPendulum-v5's pole falls within a few steps
+        @staticmethod
+        def predict(obs: np.ndarray, deterministic: bool) -> tuple[np.ndarray, None]:
+            assert deterministic
+            return np.array([3.0], dtype=np.float32), None
+
+    env = gym.make("InvertedPendulum-v5")
+    states, actions, rewards, terminated = real_episode(Agent(), env, seed=3)
+    first, _ = env.reset(seed=3)
+    assert terminated and len(states) == len(actions) + 1 == len(rewards) + 1 < 1000 and np.array_equal(states[0], first)
+    assert rewards == [1.0] * (len(rewards) - 1) + [0.0]  # InvertedPendulum-v5 pays 1 a step, 0 on the step it falls
+    states, actions, rewards, terminated = real_episode(Agent(), gym.make("Pendulum-v1"), seed=3, max_steps=7)
+    assert not terminated and states.shape == (8, 3) and actions.shape == (7, 1) and len(rewards) == 7
+
+
 def test_falls_onset_error_compares_the_last_steps_with_the_ones_before():
     import torch as th
 
