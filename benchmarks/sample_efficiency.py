@@ -119,15 +119,21 @@ def _save(model: BaseAlgorithm, ckpt: Path, meta: dict[str, Any]) -> None:
     os.replace(tmp, ckpt.with_suffix(".json"))
 
 
-def _load(config: ZooSettings, ckpt: Path, meta: dict[str, Any], seed: int) -> BaseAlgorithm | None:
-    """:return: The checkpointed model with its env, or None if the checkpoint does not match its meta"""
+def load_checkpoint(config: ZooSettings, ckpt: Path, seed: int, real_data: bool = True) -> BaseAlgorithm:
+    """
+    :param config: The run's settings (its env, VecNormalize included, and its algorithm class)
+    :param ckpt: The checkpoint's path without suffix (``<ckpt-dir>/<env>_<algo>_<seed>``)
+    :param seed: The run's seed (its env's)
+    :param real_data: Also load MI's real transitions (needed to resume, not to evaluate)
+    :return: The checkpointed model with its env
+    """
     env = config.make_env(seed)
     if isinstance(env, VecNormalize):
         env = VecNormalize.load(str(ckpt.with_suffix(".vecnormalize.pkl")), env.venv)
     model = config.algo_class.load(ckpt.with_suffix(".zip"), env=env, device="cpu")
-    if ckpt.with_suffix(".real.pkl").is_file():
+    if real_data and ckpt.with_suffix(".real.pkl").is_file():
         model.load_replay_buffer(ckpt.with_suffix(".real.pkl"))
-    return model if model.num_timesteps == meta["real_steps"] else None
+    return model
 
 
 def run_seed(
@@ -175,7 +181,9 @@ def run_seed(
         meta = json.loads(ckpt.with_suffix(".json").read_text()) if ckpt.with_suffix(".json").is_file() else None
         model = None
         if meta is not None and meta["budget"] < todo[0] and meta["hyperparameters"] == config.hyperparams:
-            model = _load(config, ckpt, meta, seed)
+            model = load_checkpoint(config, ckpt, seed)
+            if model.num_timesteps != meta["real_steps"]:  # the checkpoint does not match its meta
+                model = None
         if model is None:
             model, start_budget, wall = config.build(seed, verbose=0, device="cpu"), 0, 0.0
             print(f"{name}: starting; budgets to do: {todo}" + (f" (done: {sorted(done)})" if done else ""))

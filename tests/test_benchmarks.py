@@ -1,6 +1,7 @@
 """The benchmark scripts run to completion at a tiny budget (their numbers are measured in benchmarks/, not here)."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -344,3 +345,19 @@ def test_falls_sets_the_dream_end_beside_the_real_one(tmp_path):
             assert episode["refit_onset_error"] >= 0 and episode["refit_before_error"] >= 0
     assert row["missed"] == sum(d is None for episode in row["episodes"] for d in episode["dream"])
     assert (tmp_path / "falls.png").stat().st_size > 0
+
+
+def test_reward_terms_add_up_to_the_return(tmp_path):
+    ckpt = tiny_checkpoint(tmp_path, "Hopper-v5")
+    shutil.copy(ckpt.with_suffix(".zip"), tmp_path / "Hopper-v5_mi_0.zip")  # the seed is the name's last number
+    out = tmp_path / "terms.jsonl"
+    args = ["--env", "Hopper-v5", "--checkpoints", str(tmp_path / "Hopper-v5_mi_0"), "--episodes", "2", "--out", str(out)]
+    stdout = run("reward_terms.py", *args, cwd=tmp_path)
+    row = json.loads(out.read_text())
+    assert row["real_steps"] == 200 and len(row["episodes"]) == 2 and "Hopper-v5_mi_0 at 200 real steps" in stdout
+    for episode in row["episodes"]:  # Hopper-v5 pays its forward velocity plus a healthy reward, minus a control cost
+        terms = {key: value for key, value in episode.items() if key.startswith("reward_")}
+        assert set(terms) == {"reward_forward", "reward_ctrl", "reward_survive"} and terms["reward_ctrl"] <= 0
+        assert np.isclose(sum(terms.values()), episode["episode_return"], atol=1e-3) and np.isfinite(episode["distance"])
+        # Hopper-v5 pays 1 a healthy step: every step but the one it falls on, if it falls
+        assert terms["reward_survive"] in (episode["length"], episode["length"] - 1)
