@@ -11,9 +11,8 @@ ensemble's ``disagreement_truncate`` or ``disagreement_penalty`` would have stop
 
 from typing import Any
 
-import gymnasium as gym
 import torch as th
-from dream_gap import checkpoint_parser, load_checkpoint, one_step_error, real_episode
+from dream_gap import checkpoint_parser, load_checkpoint, one_step_error, real_env, real_episode
 from report import append_row
 
 from sb3_mi import MIAgent
@@ -43,7 +42,7 @@ def main() -> None:
     parser.add_argument("--plot", default=None, help="write the per-step curves to this PNG")
     args = parser.parse_args()
     agent = load_checkpoint(args)
-    states, actions, _, _ = real_episode(agent, gym.make(args.env), args.eval_seed, args.max_steps)
+    states, actions, _, _ = real_episode(agent, real_env(args.env), args.eval_seed, args.max_steps)
     episode = {
         name: th.as_tensor(array, dtype=th.float64)
         for name, array in (("obs", states[:-1]), ("actions", actions), ("next_obs", states[1:]))

@@ -8,7 +8,8 @@ correlation between the two across start states.
 
 ``--checkpoint`` is the path without suffix of an MIAgent zip and its real data (``.zip`` and ``.real.pkl``, as
 benchmarks/sample_efficiency.py writes them after each budget). Works for the MuJoCo envs whose observation is
-``qpos[k:]`` followed by ``qvel`` (HalfCheetah, Hopper, Walker2d, Swimmer, InvertedPendulum) and for Pendulum-v1
+``qpos[k:]`` followed by ``qvel`` (HalfCheetah, Hopper, Walker2d, Swimmer, InvertedPendulum; Ant with mi.yml's
+``env_kwargs``, which every checkpoint-reading benchmark makes its real env with) and for Pendulum-v1
 (observation cos, sin, angular velocity). ``--initial-states`` draws the starts from the real episodes' first states
 (where an evaluation starts: Pendulum hanging at a random angle) instead of from all real states.
 """
@@ -22,6 +23,7 @@ from report import append_row
 
 from sb3_mi import MIAgent
 from sb3_mi.dynamics import GaussianTransition
+from sb3_mi.settings import load_hyperparams
 
 
 def checkpoint_parser(description: str, out: str) -> argparse.ArgumentParser:
@@ -34,6 +36,11 @@ def checkpoint_parser(description: str, out: str) -> argparse.ArgumentParser:
     return parser
 
 
+def real_env(env_id: str) -> gym.Env:
+    """:return: The real env of a run of mi.yml's entry: ``gym.make`` with the entry's ``env_kwargs`` (Ant-v5's 27 dims)"""
+    return gym.make(env_id, **load_hyperparams(env_id, "mi").env_kwargs)
+
+
 def load_checkpoint(args: argparse.Namespace) -> MIAgent:
     """
     One torch thread, torch seeded with ``args.seed``.
@@ -42,7 +49,7 @@ def load_checkpoint(args: argparse.Namespace) -> MIAgent:
     """
     th.set_num_threads(1)
     th.manual_seed(args.seed)
-    agent = MIAgent.load(f"{args.checkpoint}.zip", env=gym.make(args.env), device="cpu")
+    agent = MIAgent.load(f"{args.checkpoint}.zip", env=real_env(args.env), device="cpu")
     agent.load_replay_buffer(f"{args.checkpoint}.real.pkl")
     return agent
 
@@ -195,7 +202,7 @@ def main() -> None:
     else:
         states = th.cat([g.obs for g in generations]) if generations else agent.real_data.all_obs()
     picks = np.random.default_rng(args.seed).integers(len(states), size=args.n_starts)
-    env = gym.make(args.env)
+    env = real_env(args.env)
     row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "n_starts": args.n_starts}
     row.update(last_generations=args.last_generations, initial_states=args.initial_states, deterministic=not args.stochastic)
     row["project_states"] = agent.dynamics.project_fn is not None

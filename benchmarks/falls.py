@@ -20,11 +20,10 @@ The real episodes reset with seeds 200, 201, ... (not the sweeps' evaluation epi
 
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 from disagreement import fitted_ensemble
-from dream_gap import checkpoint_parser, dream_from, load_checkpoint, one_step_error, real_episode
+from dream_gap import checkpoint_parser, dream_from, load_checkpoint, one_step_error, real_env, real_episode
 from report import append_row
 
 from sb3_mi import MIAgent
@@ -117,7 +116,7 @@ def main() -> None:
     args = parser.parse_args()
     agent = load_checkpoint(args)
     agent.transition.eval()
-    env = gym.make(args.env)
+    env = real_env(args.env)
     refit = fitted_ensemble(agent, 1, args.refit_steps) if args.refit_steps else None
     row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": agent.num_timesteps, "episodes": []}
     for episode in range(args.episodes):

@@ -361,3 +361,11 @@ def test_reward_terms_add_up_to_the_return(tmp_path):
         assert np.isclose(sum(terms.values()), episode["episode_return"], atol=1e-3) and np.isfinite(episode["distance"])
         # Hopper-v5 pays 1 a healthy step: every step but the one it falls on, if it falls
         assert terms["reward_survive"] in (episode["length"], episode["length"] - 1)
+
+
+def test_checkpoint_benchmarks_make_the_real_env_of_the_entry():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from dream_gap import real_env
+
+    # mi.yml's Ant-v5 entry observes 27 dims without the contact forces (gymnasium's default is 105); Hopper as made
+    assert real_env("Ant-v5").observation_space.shape == (27,) and real_env("Hopper-v5").observation_space.shape == (11,)
