@@ -89,8 +89,10 @@ Hopper-v5:
 
 # Walker2d-v5 is not a column of the paper's table: this entry is Hopper's column unchanged (N 10, eta 10, n_transition
 # 100, n_policy 10, horizon 10, entropy 1e-3), the closest task in the table (a planar walker with the same reward terms
-# and the same healthy-state termination, 17-dim observation and 6-dim action against Hopper's 11 and 3). Not measured
-# yet: issue 12's locomotion table is where it gets its numbers.
+# and the same healthy-state termination, 17-dim observation and 6-dim action against Hopper's 11 and 3). Measured
+# (sb3-mi 0.4.0, eighteenth session) only at 4,000 real steps a generation (`n_real_steps=4000`), 3 seeds: 299 / 248 /
+# 316 / 339 at 10k / 20k / 30k / 50k real steps, against the zoo's PPO 303 / 302 / 370 and TRPO 282 / 272 / 318 at 10k /
+# 20k / 50k (a tie: Welch p 0.26 or more); the entry as written (1,000 a generation) not yet. See docs/BENCHMARKS.md.
 Walker2d-v5:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
