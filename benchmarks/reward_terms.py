@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 from report import append_row
 from sample_efficiency import load_checkpoint, load_zoo_config, parse_overrides
-from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import sync_envs_normalization
+
+from sb3_mi.settings import evaluate
 
 
 def reward_terms(env_id: str, algo: str, checkpoint: Path, n_episodes: int, overrides: dict[str, Any]) -> dict[str, Any]:
@@ -37,29 +37,22 @@ def reward_terms(env_id: str, algo: str, checkpoint: Path, n_episodes: int, over
     seed = int(re.search(r"(\d+)$", checkpoint.name).group(1))  # type: ignore[union-attr]
     config = load_zoo_config(algo, env_id, overrides)
     model = load_checkpoint(config, checkpoint, seed, real_data=False)
-    eval_env = config.make_env(seed, eval_env=True)
-    sync_envs_normalization(model.get_env(), eval_env)  # type: ignore[arg-type]
-    eval_env.seed(seed + 10000)
-    terms: dict[str, float] = {}
+    sums: dict[str, float] = {}
     episodes: list[dict[str, float]] = []
 
     def on_step(local: dict[str, Any], _: dict[str, Any]) -> None:
         info = local["info"]
-        if "x_position" in info and "x_start" not in terms:
-            terms["x_start"] = info["x_position"]
-        for key, value in info.items():
-            if key.startswith("reward_"):
-                terms[key] = terms.get(key, 0.0) + float(value)
+        sums.setdefault("x_start", info.get("x_position", np.nan))
+        step = {"episode_return": local["reward"], "length": 1} | {k: v for k, v in info.items() if k.startswith("reward_")}
+        for key, value in step.items():
+            sums[key] = sums.get(key, 0.0) + float(value)
         if local["done"]:
-            x_end = info.get("x_position", np.nan)
-            episodes.append({"distance": x_end - terms.pop("x_start", np.nan), **terms})
-            terms.clear()
+            distance = info.get("x_position", np.nan) - sums.pop("x_start")
+            episodes.append({"distance": distance, **sums, "length": int(sums["length"])})
+            sums.clear()
 
-    returns, lengths = evaluate_policy(
-        model, eval_env, n_eval_episodes=n_episodes, deterministic=True, return_episode_rewards=True, callback=on_step
-    )
-    for episode, ret, length in zip(episodes, returns, lengths, strict=True):
-        episode.update(episode_return=float(ret), length=int(length))
+    # sample_efficiency.py's evaluation, its episodes (seed + 10000) and its env (VecNormalize synced, raw rewards)
+    evaluate(model, config.make_env(seed, eval_env=True), n_episodes, seed + 10_000, callback=on_step)
     return dict(env=env_id, algo=algo, checkpoint=str(checkpoint), real_steps=model.num_timesteps, episodes=episodes)
 
 

@@ -160,18 +160,25 @@ class ZooSettings:
         return self.algo_class(env=env, seed=seed, **kwargs)
 
 
-def evaluate(model: BaseAlgorithm, eval_env: VecEnv, n_eval_episodes: int, seed: int) -> tuple[float, float]:
+def evaluate(
+    model: BaseAlgorithm,
+    eval_env: VecEnv,
+    n_eval_episodes: int,
+    seed: int,
+    callback: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
+) -> tuple[float, float]:
     """
     :param model: The trained model
     :param eval_env: An env of ``ZooSettings.make_env(eval_env=True)``; its VecNormalize statistics are synced first
     :param n_eval_episodes: Episodes to run
     :param seed: Seed of the evaluation episodes (the same episodes at every budget)
+    :param callback: Called after each step with ``evaluate_policy``'s locals and globals (its ``info``, ``done``...)
     :return: Mean and std of the deterministic episode return
     """
     if model.get_env() is not None:
         sync_envs_normalization(model.get_env(), eval_env)  # type: ignore[arg-type]
     eval_env.seed(seed)
-    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=True)
+    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=True, callback=callback)
     return float(mean), float(std)  # type: ignore[arg-type]
 
 
