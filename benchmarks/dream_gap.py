@@ -15,6 +15,7 @@ benchmarks/sample_efficiency.py writes them after each budget). Works for the Mu
 """
 
 import argparse
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -41,15 +42,16 @@ def real_env(env_id: str) -> gym.Env:
     return gym.make(env_id, **load_hyperparams(env_id, "mi").env_kwargs)
 
 
-def load_checkpoint(args: argparse.Namespace) -> MIAgent:
+def load_checkpoint(args: argparse.Namespace, **kwargs: Any) -> MIAgent:
     """
     One torch thread, torch seeded with ``args.seed``.
 
+    :param kwargs: MIAgent keywords replacing the saved ones before the dream is built (``dream_horizon=1000``, ...)
     :return: The MIAgent saved at ``args.checkpoint`` (.zip) with its real data (.real.pkl), on a fresh ``args.env`` env
     """
     th.set_num_threads(1)
     th.manual_seed(args.seed)
-    agent = MIAgent.load(f"{args.checkpoint}.zip", env=real_env(args.env), device="cpu")
+    agent = MIAgent.load(f"{args.checkpoint}.zip", env=real_env(args.env), device="cpu", **kwargs)
     agent.load_replay_buffer(f"{args.checkpoint}.real.pkl")
     return agent
 

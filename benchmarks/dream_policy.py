@@ -12,6 +12,12 @@ TRPO settings (the paper's std box and entropy bonus); ``zoo``, a new sb3-contri
 this project's trpo.yml for the env (its batch of n_envs x n_steps spread over the dream's envs; its VecNormalize,
 if any, over the dream). ``--project on`` / ``off`` sets the dream's ``project_states`` (default: as saved).
 ``--hyperparams fresh.gamma=0.9 zoo.use_sde=False`` changes a new policy's TRPO keywords (``key=value``: both).
+``--dream dream_horizon=1000 dream_initial_fraction=1.0`` changes the dream itself, for every policy: MIAgent keywords
+that build it (its starts and length, ``disagreement_penalty``, ``disagreement_halt``, ``clip_terminates``, ...), given
+to ``MIAgent.load``. A frozen model screens what the dream asks of a policy in minutes, where a lever run takes hours::
+
+    python benchmarks/dream_policy.py --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/real_4000/Hopper-v5_mi_1 \
+        --env Hopper-v5 --policies zoo --steps 1000000 --every 200000 --dream dream_initial_fraction=1.0 dream_horizon=1000
 """
 
 import time
@@ -79,10 +85,12 @@ def main() -> None:
     parser.add_argument(
         "--hyperparams", nargs="+", default=[], metavar="[POLICY.]KEY=VALUE", help="a new policy's TRPO keywords"
     )
+    parser.add_argument("--dream", nargs="+", default=[], metavar="KEY=VALUE", help="MIAgent keywords of the dream")
     args = parser.parse_args()
     overrides = parse_overrides(args.hyperparams, ["fresh", "zoo"])
+    dream_kwargs = parse_overrides(args.dream, ["mi"])["mi"]
     for kind in args.policies:
-        agent = load_checkpoint(args)  # every policy starts from the checkpoint (own: its policy as saved)
+        agent = load_checkpoint(args, **dream_kwargs)  # every policy starts from the checkpoint (own: its policy as saved)
         set_projection(agent, args.env, args.project)
         agent.reset_dream()
         model, eval_env = make_policy(agent, kind, args.env, args.seed, overrides.get(kind, {}))
@@ -95,6 +103,8 @@ def main() -> None:
         row.update(
             project_states=agent.dynamics.project_fn is not None, seed=args.seed, hyperparams=overrides.get(kind, {}), curve=[]
         )
+        if dream_kwargs:
+            row["dream"] = dream_kwargs
         start, done, eval_seed = time.time(), 0, 10_000 + args.seed
         if kind == "own":
             row["curve"].append({"dream_steps": 0, "real": evaluate(model, eval_env, args.n_eval_episodes, eval_seed)[0]})
