@@ -110,15 +110,15 @@ def test_dream_policy(tmp_path):
 
 
 def test_dream_policy_in_another_dream(tmp_path):
-    tiny_checkpoint(tmp_path, "Pendulum-v1")  # saved with 50-step dream episodes
+    tiny_checkpoint(tmp_path, "Pendulum-v1", n_models=2)  # an ensemble, saved with 50-step dream episodes
     out = tmp_path / "policy.jsonl"
     args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "Pendulum-v1", "--policies", "fresh", "--n-eval-episodes", "1"]
-    args += ["--steps", "64", "--every", "32", "--dream", "dream_horizon=8"]
+    args += ["--steps", "64", "--every", "32", "--dream", "dream_horizon=8", "disagreement_penalty=0.5"]
     run("dream_policy.py", *args, "--out", str(out), cwd=tmp_path)
     row = json.loads(out.read_text())
-    assert row["dream"] == {"dream_horizon": 8}
-    # 32 steps of each of the 4 dream envs a point: only 8-step episodes end, at -16.3 a step at worst
-    assert all(-16.3 * 8 <= point["dream"] <= 0 for point in row["curve"])
+    assert row["dream"] == {"dream_horizon": 8, "disagreement_penalty": 0.5}
+    # 32 steps of each of the 4 dream envs a point: only 8-step episodes end there (the saved 50-step ones could not)
+    assert all(point["dream"] is not None and point["dream"] <= 0 for point in row["curve"])
 
 
 def test_gradient_noise(tmp_path):
