@@ -71,6 +71,10 @@ LEVERS: dict[str, str] = {
     # ... at 4,000 real steps a generation, where Hopper's dream falls when the real hopper does (falls.py on
     # real_4000 and ensemble_4000 at 30k: a median of -16 and +1 steps) and its policies still fall at 146-150 steps
     "discount_995_4000": "gamma=0.995 n_real_steps=4000",
+    # ensemble_4000 with 100 TRPO iterations an epoch (the entries: HalfCheetah 20, Hopper 10): the loop's policy of
+    # ensemble_4000's HalfCheetah seed 2 went on from 1,017 to 1,404 in its frozen 50k model over 1M more dream steps
+    # (dream_policy.py), so the loop leaves the model's policy improvement unused; TRPO is ~16% of a generation there
+    "ensemble_4000_policy100": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 n_policy=100",
 }
 
 
