@@ -15,6 +15,7 @@ benchmarks/sample_efficiency.py writes them after each budget). Works for the Mu
 """
 
 import argparse
+import inspect
 from typing import Any
 
 import gymnasium as gym
@@ -50,6 +51,9 @@ def load_checkpoint(args: argparse.Namespace, **kwargs: Any) -> MIAgent:
     :param kwargs: MIAgent keywords replacing the saved ones before the dream is built (``dream_horizon=1000``, ...)
     :return: The MIAgent saved at ``args.checkpoint`` (.zip) with its real data (.real.pkl), on a fresh ``args.env`` env
     """
+    unknown = sorted(set(kwargs) - set(inspect.signature(MIAgent.__init__).parameters))
+    if unknown:  # MIAgent.load sets any attribute it is given: a misspelt keyword would change nothing, silently
+        raise SystemExit(f"not MIAgent keywords: {', '.join(unknown)} (MIAgent's docstring lists them)")
     th.set_num_threads(1)
     th.manual_seed(args.seed)
     agent = MIAgent.load(f"{args.checkpoint}.zip", env=real_env(args.env), device="cpu", **kwargs)

@@ -88,7 +88,10 @@ def main() -> None:
     parser.add_argument("--dream", nargs="+", default=[], metavar="KEY=VALUE", help="MIAgent keywords of the dream")
     args = parser.parse_args()
     overrides = parse_overrides(args.hyperparams, ["fresh", "zoo"])
-    dream_kwargs = parse_overrides(args.dream, ["mi"])["mi"]
+    parsed = parse_overrides(args.dream, ["mi"])
+    if set(parsed) != {"mi"}:  # a "policy." prefix belongs to --hyperparams
+        raise SystemExit(f"--dream takes key=value (MIAgent keywords, for every policy), got {' '.join(args.dream)}")
+    dream_kwargs = parsed["mi"]
     for kind in args.policies:
         agent = load_checkpoint(args, **dream_kwargs)  # every policy starts from the checkpoint (own: its policy as saved)
         set_projection(agent, args.env, args.project)

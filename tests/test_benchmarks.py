@@ -119,6 +119,9 @@ def test_dream_policy_in_another_dream(tmp_path):
     assert row["dream"] == {"dream_horizon": 8, "disagreement_penalty": 0.5}
     # 32 steps of each of the 4 dream envs a point: only 8-step episodes end there (the saved 50-step ones could not)
     assert all(point["dream"] is not None and point["dream"] <= 0 for point in row["curve"])
+    typo = [sys.executable, str(ROOT / "benchmarks" / "dream_policy.py"), *args[:-1], "dream_horizn=8"]
+    result = subprocess.run(typo, cwd=tmp_path, capture_output=True, text=True, timeout=240)
+    assert result.returncode != 0 and "not MIAgent keywords: dream_horizn" in result.stderr
 
 
 def test_gradient_noise(tmp_path):
