@@ -22,7 +22,6 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from report import append_row
-from stable_baselines3.common.logger import Logger
 
 from sb3_mi import MIAgent
 from sb3_mi.dynamics import GaussianTransition
@@ -57,7 +56,6 @@ def load_checkpoint(args: argparse.Namespace, **kwargs: Any) -> MIAgent:
     th.set_num_threads(1)
     th.manual_seed(args.seed)
     agent = MIAgent.load(f"{args.checkpoint}.zip", env=real_env(args.env), device="cpu", **kwargs)
-    agent.set_logger(Logger(None, []))  # a loaded agent has no logger until learn(), and an ensemble's reset_dream logs
     agent.load_replay_buffer(f"{args.checkpoint}.real.pkl")
     return agent
 

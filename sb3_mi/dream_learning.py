@@ -153,7 +153,7 @@ class MIDreamLearning(BaseAlgorithm):
         self.trpo._last_episode_starts = np.ones(self.dream_env.num_envs, dtype=bool)
         if self.n_models > 1:  # the unit of the disagreement thresholds, for the model just updated
             obs, actions, _ = self.real_data.sample_transitions(min(2000, len(self.real_data)))
-            self.logger.record("dream/disagreement_on_data", self.dynamics.measure_disagreement(obs, actions))
+            self.dynamics.measure_disagreement(obs, actions)  # logged by dump_logs (a loaded agent has no logger yet)
         if self.validation is not None:
             self.validation.begin(self.policy, new_generation)
 
@@ -187,6 +187,8 @@ class MIDreamLearning(BaseAlgorithm):
         self.logger.record("dream/clipped_states", self.dynamics.n_clipped)
         self.logger.record("dream/left_data_box", self.dynamics.n_left_data)
         self.logger.record("dream/halted_steps", self.dynamics.n_halted)
+        if self.n_models > 1:
+            self.logger.record("dream/disagreement_on_data", self.dynamics.data_disagreement)
         if (disagreement := self.dynamics.pop_disagreement()) is not None:
             self.logger.record("dream/disagreement", disagreement)
         if self.validation is not None:

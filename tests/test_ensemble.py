@@ -317,6 +317,9 @@ def test_ensemble_save_load_gives_identical_dream_steps(ensemble_agent, tmp_path
     steps = [agent.dynamics.step(states, actions, np.random.default_rng(5)) for agent in (ensemble_agent, loaded)]
     for expected, got in zip(*steps, strict=True):
         assert th.equal(expected, got)
+    loaded.dynamics.data_disagreement = 1.0
+    loaded.reset_dream()  # outside learn(): a loaded agent has no logger, and the members' disagreement is still measured
+    assert 0 < loaded.dynamics.data_disagreement < 1
 
 
 def test_same_seed_same_ensemble():
