@@ -75,6 +75,11 @@ LEVERS: dict[str, str] = {
     # ensemble_4000's HalfCheetah seed 2 went on from 1,017 to 1,404 in its frozen 50k model over 1M more dream steps
     # (dream_policy.py), so the loop leaves the model's policy improvement unused; TRPO is ~16% of a generation there
     "ensemble_4000_policy100": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 n_policy=100",
+    # Exploration in the real data: the policy's std held at the box's top, 0.3 of the action half-range (sigma_min =
+    # sigma_max). Hopper's ensemble dream at 50k is truthful and no policy gets past 380 in it: its data hold one
+    # hop-and-fall gait. The box does not bind there (the loop's stds at 50k: 0.15-0.24 on real_4000 and ensemble_4000
+    # seed 1), so raising sigma_max would change nothing; raising the floor makes every real step explore more
+    "explore_4000": "n_real_steps=4000 sigma_min=0.3",
 }
 
 
