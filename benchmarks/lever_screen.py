@@ -75,6 +75,11 @@ LEVERS: dict[str, str] = {
     # ensemble_4000's HalfCheetah seed 2 went on from 1,017 to 1,404 in its frozen 50k model over 1M more dream steps
     # (dream_policy.py), so the loop leaves the model's policy improvement unused; TRPO is ~16% of a generation there
     "ensemble_4000_policy100": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 n_policy=100",
+    # ... and ME-TRPO's stop on those 100: every 5 iterations the policy's return in each member, the epoch ending when
+    # it improves in fewer than 70% of them (the seventh part's seed 2 of ensemble_4000_policy100 at 50k: 115.3 real
+    # against 390.7 dream at H=200, correlation 0.83; ensemble_4000's seed 2 at 100k: 94.8 against 160.8, 0.95)
+    "ensemble_4000_policy100_validation": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 n_policy=100 "
+    "policy_validation=True",
     # Exploration in the real data: the policy's std held at the box's top, 0.3 of the action half-range (sigma_min =
     # sigma_max). Hopper's ensemble dream at 50k is truthful and no policy gets past 380 in it: its data hold one
     # hop-and-fall gait. The box does not bind there (the loop's stds at 50k: 0.15-0.24 on real_4000 and ensemble_4000
