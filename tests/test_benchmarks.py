@@ -197,6 +197,19 @@ def test_lever_screen_runs_each_lever_beside_the_entry_once(tmp_path):
         assert [row["budget"] for row in rows] == budgets
 
 
+def test_every_lever_is_made_of_miagent_keywords():
+    import inspect
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from lever_screen import LEVERS, lever_overrides
+
+    keywords = set(inspect.signature(sb3_mi.MIAgent.__init__).parameters)
+    for lever in LEVERS:  # a misspelt key would fail an hour-long run at its start, or a value a screen's first minute
+        overrides = lever_overrides(lever)
+        assert set(overrides) <= keywords, lever
+        sb3_mi.MIAgent("MlpPolicy", "Pendulum-v1", **overrides)
+
+
 def test_generation_returns_count_the_episodes_that_began_and_ended_in_a_generation(tmp_path):
     import torch as th
 
