@@ -85,6 +85,10 @@ LEVERS: dict[str, str] = {
     # hop-and-fall gait. The box does not bind there (the loop's stds at 50k: 0.15-0.24 on real_4000 and ensemble_4000
     # seed 1), so raising sigma_max would change nothing; raising the floor makes every real step explore more
     "explore_4000": "n_real_steps=4000 sigma_min=0.3",
+    # mbpo_branches at 4,000 real steps a generation: the seventh part's frozen 50k models of Hopper-v5 and Walker2d-v5
+    # (one model each) were exploited by every new policy over 200-step dreams; a 5-step branch from a real state lets
+    # the model's error compound over 5 steps only, and the critic carries the rest
+    "branches_4000": "n_real_steps=4000 dream_horizon=5",
 }
 
 
