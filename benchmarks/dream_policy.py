@@ -10,8 +10,11 @@ model in which a policy does well but the one MI trained in the loop does not (t
 The policies: ``own``, the agent's own policy and inner TRPO, continued; ``fresh``, a new policy with the agent's
 TRPO settings (the paper's std box and entropy bonus); ``zoo``, a new sb3-contrib TRPO with the zoo-tuned entry of
 this project's trpo.yml for the env (its batch of n_envs x n_steps spread over the dream's envs; its VecNormalize,
-if any, over the dream). ``--project on`` / ``off`` sets the dream's ``project_states`` (default: as saved).
-``--hyperparams fresh.gamma=0.9 zoo.use_sde=False`` changes a new policy's TRPO keywords (``key=value``: both).
+if any, over the dream); ``sac``, a new SB3 SAC with rl-zoo3's sac.yml entry for the env (an off-policy learner, as
+MBPO trains in its model: with ``--dream dream_horizon=5`` its short branches from real states, the Q-function
+bootstrapping at the cut). ``--project on`` / ``off`` sets the dream's ``project_states`` (default: as saved).
+``--hyperparams fresh.gamma=0.9 zoo.use_sde=False`` changes a new policy's keywords (``key=value``: every new one;
+``sac.gradient_steps=4``: SAC's updates per step of the dream's envs).
 ``--dream dream_horizon=1000 dream_initial_fraction=1.0`` changes the dream itself, for every policy: MIAgent keywords
 that build it (its starts and length, ``disagreement_penalty``, ``disagreement_halt``, ``clip_terminates``, ...), given
 to ``MIAgent.load``. A frozen model screens what the dream asks of a policy in minutes, where a lever run takes hours::
@@ -36,6 +39,9 @@ from sb3_mi.env_fns import get_env_fns
 from sb3_mi.settings import evaluate, load_hyperparams
 from sb3_mi.trpo import MITRPO
 
+POLICIES = ["own", "fresh", "zoo", "sac"]
+"""The policies a frozen dream can train (see the module's docstring)."""
+
 
 def set_projection(agent: MIAgent, env_id: str, project: str) -> None:
     """Switch the dream's projection on or off (``project``: on, off, saved)."""
@@ -53,8 +59,8 @@ def set_projection(agent: MIAgent, env_id: str, project: str) -> None:
 
 def make_policy(agent: MIAgent, kind: str, env_id: str, seed: int, overrides: dict[str, Any]) -> tuple[BaseAlgorithm, VecEnv]:
     """
-    :param kind: own, fresh or zoo (see the module's docstring)
-    :param overrides: TRPO keywords of a new policy (fresh, zoo) replacing its settings
+    :param kind: own, fresh, zoo or sac (see the module's docstring)
+    :param overrides: Keywords of a new policy (fresh, zoo: TRPO's; sac: SAC's) replacing its settings
     :return: The model to train in the agent's dream, and the env to evaluate it on (a VecNormalize for a zoo entry
         that normalises)
     """
@@ -66,28 +72,28 @@ def make_policy(agent: MIAgent, kind: str, env_id: str, seed: int, overrides: di
         kwargs.update(sigma_max=agent.sigma_max, **agent.trpo_kwargs)
         model: BaseAlgorithm = MITRPO(agent.policy_class, dream, seed=seed, device="cpu", **{**kwargs, **overrides})
         return model, load_hyperparams(env_id, "mi").make_env(eval_env=True)
-    settings = load_hyperparams(env_id, "trpo")
-    batch = settings.n_envs * settings.kwargs.get("n_steps", 2048)
+    settings = load_hyperparams(env_id, "trpo" if kind == "zoo" else "sac")
     train_env: VecEnv = dream
     if settings.normalize is not None:
         train_env = VecNormalize(dream, gamma=settings.kwargs.get("gamma", 0.99), **settings.normalize)
-    model = settings.build(seed, env=train_env, **{"n_steps": max(1, batch // dream.num_envs), "device": "cpu", **overrides})
+    defaults: dict[str, Any] = {"device": "cpu"}
+    if kind == "zoo":  # the entry's batch, spread over the dream's envs
+        defaults["n_steps"] = max(1, settings.n_envs * settings.kwargs.get("n_steps", 2048) // dream.num_envs)
+    model = settings.build(seed, env=train_env, **{**defaults, **overrides})
     return model, settings.make_env(eval_env=True)
 
 
 def main() -> None:
     parser = checkpoint_parser(__doc__, "benchmarks/results/dream_policy.jsonl")
-    parser.add_argument("--policies", nargs="+", default=["own", "fresh", "zoo"], choices=["own", "fresh", "zoo"])
+    parser.add_argument("--policies", nargs="+", default=["own", "fresh", "zoo"], choices=POLICIES)
     parser.add_argument("--project", default="saved", choices=["saved", "on", "off"], help="the dream's project_states")
     parser.add_argument("--steps", type=int, default=300_000, help="dream steps of training per policy")
     parser.add_argument("--every", type=int, default=50_000, help="dream steps between real evaluations")
     parser.add_argument("--n-eval-episodes", type=int, default=10)
-    parser.add_argument(
-        "--hyperparams", nargs="+", default=[], metavar="[POLICY.]KEY=VALUE", help="a new policy's TRPO keywords"
-    )
+    parser.add_argument("--hyperparams", nargs="+", default=[], metavar="[POLICY.]KEY=VALUE", help="a new policy's keywords")
     parser.add_argument("--dream", nargs="+", default=[], metavar="KEY=VALUE", help="MIAgent keywords of the dream")
     args = parser.parse_args()
-    overrides = parse_overrides(args.hyperparams, ["fresh", "zoo"])
+    overrides = parse_overrides(args.hyperparams, ["fresh", "zoo", "sac"])
     parsed = parse_overrides(args.dream, ["mi"])
     if set(parsed) != {"mi"}:  # a "policy." prefix belongs to --hyperparams
         raise SystemExit(f"--dream takes key=value (MIAgent keywords, for every policy), got {' '.join(args.dream)}")

@@ -112,13 +112,16 @@ def test_dream_policy(tmp_path):
 def test_dream_policy_in_another_dream(tmp_path):
     tiny_checkpoint(tmp_path, "Pendulum-v1", n_models=2)  # an ensemble, saved with 50-step dream episodes
     out = tmp_path / "policy.jsonl"
-    args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "Pendulum-v1", "--policies", "fresh", "--n-eval-episodes", "1"]
+    args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "Pendulum-v1", "--policies", "fresh", "sac"]
+    args += ["--n-eval-episodes", "1", "--hyperparams", "sac.learning_starts=16", "sac.batch_size=8", "sac.gradient_steps=2"]
     args += ["--steps", "64", "--every", "32", "--dream", "dream_horizon=8", "disagreement_penalty=0.5"]
     run("dream_policy.py", *args, "--out", str(out), cwd=tmp_path)
-    row = json.loads(out.read_text())
-    assert row["dream"] == {"dream_horizon": 8, "disagreement_penalty": 0.5}
-    # 32 steps of each of the 4 dream envs a point: only 8-step episodes end there (the saved 50-step ones could not)
-    assert all(point["dream"] is not None and point["dream"] <= 0 for point in row["curve"])
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [row["policy"] for row in rows] == ["fresh", "sac"] and rows[1]["hyperparams"]["gradient_steps"] == 2
+    for row in rows:
+        assert row["dream"] == {"dream_horizon": 8, "disagreement_penalty": 0.5}
+        # 32 steps of each of the 4 dream envs a point: only 8-step episodes end there (the saved 50-step ones could not)
+        assert all(point["dream"] is not None and point["dream"] <= 0 for point in row["curve"])
     typo = [sys.executable, str(ROOT / "benchmarks" / "dream_policy.py"), *args[:-1], "dream_horizn=8"]
     result = subprocess.run(typo, cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert result.returncode != 0 and "not MIAgent keywords: dream_horizn" in result.stderr
