@@ -89,6 +89,11 @@ LEVERS: dict[str, str] = {
     # (one model each) were exploited by every new policy over 200-step dreams; a 5-step branch from a real state lets
     # the model's error compound over 5 steps only, and the critic carries the rest
     "branches_4000": "n_real_steps=4000 dream_horizon=5",
+    # branches_4000 with the zoo's Hopper TRPO settings (trpo.yml: normalised observations and rewards, 20 critic
+    # updates, 25 CG steps; its target_kl is MI's 0.01): in the frozen 30k 5-step dream of branches_4000's seed 2 a new
+    # zoo TRPO rose to 1,047 real at 500k dream steps where the loop's policy, continued, fell from 386 to 205
+    "branches_4000_zoo_trpo": "n_real_steps=4000 dream_horizon=5 normalize_policy_obs=True normalize_dream_reward=True "
+    "n_critic_updates=20 cg_max_steps=25",
 }
 
 
