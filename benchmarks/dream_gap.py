@@ -71,7 +71,9 @@ def real_episode(
         it terminated
     """
     obs, _ = env.reset(seed=seed)
-    states, actions, rewards, terminated, truncated = [obs], [], [], False, False
+    states, terminated, truncated = [obs], False, False
+    actions: list[np.ndarray] = []
+    rewards: list[float] = []
     while not (terminated or truncated) and (max_steps is None or len(actions) < max_steps):
         action, _ = agent.predict(obs, deterministic=True)
         obs, reward, terminated, truncated, _ = env.step(action)
@@ -86,20 +88,21 @@ def set_env_state(env: gym.Env, obs: np.ndarray) -> None:
     Put the env in the state of an observation: a MuJoCo env whose observation is ``qpos[k:] ++ qvel`` (the excluded
     positions keep their value), or Pendulum-v1 (angle and angular velocity from cos, sin, velocity).
     """
-    sim = env.unwrapped
-    if sim.spec is not None and sim.spec.id.startswith("Pendulum"):
+    sim: Any = env.unwrapped  # a MujocoEnv or PendulumEnv: their state attributes are not on gym.Env
+    env_id = sim.spec.id if sim.spec is not None else type(sim).__name__
+    if env_id.startswith("Pendulum"):
         sim.state = np.array([np.arctan2(obs[1], obs[0]), obs[2]], dtype=np.float64)
         if not np.allclose(sim._get_obs(), obs, atol=1e-5):
-            raise ValueError(f"{sim.spec.id}: setting the state did not reproduce the observation")
+            raise ValueError(f"{env_id}: setting the state did not reproduce the observation")
         return
     n_pos = len(obs) - sim.model.nv
     if n_pos < 0 or n_pos > sim.model.nq:
-        raise ValueError(f"an observation of size {len(obs)} is not qpos[k:] ++ qvel for {sim.spec.id}")
+        raise ValueError(f"an observation of size {len(obs)} is not qpos[k:] ++ qvel for {env_id}")
     qpos = sim.data.qpos.copy()
     qpos[sim.model.nq - n_pos :] = obs[:n_pos]
     sim.set_state(qpos, obs[n_pos:])
     if not np.allclose(sim._get_obs(), obs):
-        raise ValueError(f"{sim.spec.id}: setting the state did not reproduce the observation")
+        raise ValueError(f"{env_id}: setting the state did not reproduce the observation")
 
 
 @th.no_grad()
