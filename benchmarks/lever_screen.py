@@ -94,6 +94,10 @@ LEVERS: dict[str, str] = {
     # zoo TRPO rose to 1,047 real at 500k dream steps where the loop's policy, continued, fell from 386 to 205
     "branches_4000_zoo_trpo": "n_real_steps=4000 dream_horizon=5 normalize_policy_obs=True normalize_dream_reward=True "
     "n_critic_updates=20 cg_max_steps=25",
+    # branches_4000 with a new policy every second generation (policy_reset_every, against the primacy bias): in the same
+    # frozen 30k dream a new policy with MI's own TRPO settings rose to 1,260 real at 400k dream steps (two generations'
+    # worth) where the loop's policy, continued, fell to 137-205: the settings were not what held it back
+    "branches_4000_reset2": "n_real_steps=4000 dream_horizon=5 policy_reset_every=2",
 }
 
 

@@ -132,6 +132,11 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         in that epoch's model, so a generation does not end on a policy its last model finds worse than its start
         (``dream/generation_start_best``: epochs in which it was the best candidate)
     :param validation_starts: Real start states of the checks (None: ``n_dream_envs``)
+    :param policy_reset_every: Not in the paper: every ``policy_reset_every`` generations (the first reset at the
+        ``policy_reset_every + 1``-th) the policy and its value net start again from a new initialisation (the optimiser's
+        state cleared, the std at ``sigma_max``) once the real data of the generation are collected, and train in its
+        dreams from scratch: a policy shaped by the first, worst models can stay in their gait where a new one finds a
+        better one in the same model (the primacy bias, Nikishin et al., 2022; ``dream/policy_reset``). 0: never
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -218,6 +223,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         keep_best_policy: bool = False,
         keep_generation_start: bool = False,
         validation_starts: int | None = None,
+        policy_reset_every: int = 0,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -283,7 +289,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.policy_validation, self.validation_freq = policy_validation, validation_freq
         self.validation_ratio, self.validation_revert = validation_ratio, validation_revert
         self.keep_best_policy, self.validation_starts = keep_best_policy, validation_starts
-        self.keep_generation_start = keep_generation_start
+        self.keep_generation_start, self.policy_reset_every = keep_generation_start, policy_reset_every
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

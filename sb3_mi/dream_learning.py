@@ -64,6 +64,7 @@ class MIDreamLearning(BaseAlgorithm):
     sigma_min: float
     sigma_max: float
     max_rollbacks: int
+    policy_reset_every: int
 
     def _setup_dream(
         self,
@@ -138,6 +139,24 @@ class MIDreamLearning(BaseAlgorithm):
         """With ``normalize_policy_obs``: the policy reads states standardised by the statistics of all real data so far."""
         if self.normalize_policy_obs:
             sync_policy_normalization(self.policy, self.transition.obs_normalizer)
+
+    def reset_policy(self) -> bool:
+        """
+        ``policy_reset_every``: in a generation that is due, a new initialisation of the policy and its value net, in
+        place (every reference to the policy stays valid), its optimiser's state cleared and its std projected into the
+        box (at ``sigma_max``). Called once the generation's real data are collected and its policy queued.
+
+        :return: Whether the policy was reset
+        """
+        every = self.policy_reset_every
+        due = every > 0 and self.generation > 1 and (self.generation - 1) % every == 0
+        self.logger.record("dream/policy_reset", int(due))
+        if due:
+            fresh = type(self.policy)(**self.policy._get_constructor_parameters()).to(self.device)
+            self.policy.load_state_dict(fresh.state_dict())
+            self.policy.optimizer.state.clear()
+            self.trpo.clip_std()
+        return due
 
     def reset_dream(self, new_generation: bool = False) -> None:
         """

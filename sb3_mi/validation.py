@@ -77,6 +77,8 @@ def validate_ensemble_settings(agent: Any) -> None:
         )
     if agent.keep_generation_start and not agent.keep_best_policy:
         raise ValueError("keep_generation_start=True adds a candidate to keep_best_policy's selection: set it True too")
+    if not isinstance(agent.policy_reset_every, int) or agent.policy_reset_every < 0:
+        raise ValueError(f"policy_reset_every must be an integer >= 0 (0: never), got {agent.policy_reset_every!r}")
     if agent.validation_starts is not None and not (isinstance(agent.validation_starts, int) and agent.validation_starts >= 1):
         raise ValueError(f"validation_starts must be an integer >= 1 or None (n_dream_envs), got {agent.validation_starts!r}")
 

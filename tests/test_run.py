@@ -183,6 +183,33 @@ def test_normalize_policy_obs(tiny, tmp_path):
         MIAgent("MlpPolicy", "Pendulum-v1", normalize_policy_obs=True, policy_kwargs=dict(features_extractor_class=object))
 
 
+def test_policy_reset_every_starts_a_new_policy_in_the_due_generations(tiny):
+    """policy_reset_every=2: generations 3 and 5 train a new policy in their dreams, the others go on with theirs."""
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, policy_reset_every=2, normalize_policy_obs=True, **tiny)
+    policy, reset, resets = agent.policy, agent.reset_policy, []
+
+    def spy() -> bool:
+        before = {k: v.clone() for k, v in policy.state_dict().items()}
+        due = reset()
+        resets.append(due)
+        assert all(th.equal(agent.policy_queue[-1][k], before[k]) for k in before)  # the queue has the policy that collected
+        after = policy.state_dict()
+        for name in ("action_net.weight", "value_net.weight", "mlp_extractor.policy_net.0.weight"):
+            assert th.equal(after[name], before[name]) is not due, name  # new where due, untouched elsewhere
+        if due:
+            th.testing.assert_close(policy.log_std, th.full_like(policy.log_std, np.log(0.3 * 2.0)))  # sigma_max, scaled
+            assert len(policy.optimizer.state) == 0
+        return due
+
+    agent.reset_policy = spy  # type: ignore[method-assign]
+    agent.learn(1000)  # five generations of 200 real steps
+    assert resets == [False, False, True, False, True]
+    assert agent.policy is policy is agent.trpo.policy
+    th.testing.assert_close(policy.features_extractor.mean, agent.transition.obs_normalizer.mean.float())  # synced after
+    with pytest.raises(ValueError, match="policy_reset_every"):
+        MIAgent("MlpPolicy", "Pendulum-v1", policy_reset_every=-1)
+
+
 def test_queueing_a_gsde_policy_keeps_its_noise_and_the_random_stream(tiny):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, use_sde=True, sde_sample_freq=4, **tiny)
     agent.policy.reset_noise()
