@@ -10,16 +10,17 @@ model in which a policy does well but the one MI trained in the loop does not (t
 The policies: ``own``, the agent's own policy and inner TRPO, continued; ``fresh``, a new policy with the agent's
 TRPO settings (the paper's std box and entropy bonus); ``zoo``, a new sb3-contrib TRPO with the zoo-tuned entry of
 this project's trpo.yml for the env (its batch of n_envs x n_steps spread over the dream's envs; its VecNormalize,
-if any, over the dream); ``sac``, a new SB3 SAC with rl-zoo3's sac.yml entry for the env (an off-policy learner, as
-MBPO trains in its model: with ``--dream dream_horizon=5`` its short branches from real states, the Q-function
-bootstrapping at the cut). ``--project on`` / ``off`` sets the dream's ``project_states`` (default: as saved).
+if any, over the dream); ``sac``, a new SB3 SAC with rl-zoo3's sac.yml entry for the env (its ``default``, SB3's
+SAC defaults, for the v5 ids it does not list), an off-policy learner, as MBPO trains in its model (with ``--dream
+dream_horizon=5`` its short branches from real states, the Q-function bootstrapping at the cut).
+``--project on`` / ``off`` sets the dream's ``project_states`` (default: as saved).
 ``--hyperparams fresh.gamma=0.9 zoo.use_sde=False`` changes a new policy's keywords (``key=value``: every new one;
 ``sac.gradient_steps=4``: SAC's updates per step of the dream's envs).
 ``--dream dream_horizon=1000 dream_initial_fraction=1.0`` changes the dream itself, for every policy: MIAgent keywords
 that build it (its starts and length, ``disagreement_penalty``, ``disagreement_halt``, ``clip_terminates``, ...), given
 to ``MIAgent.load``. A frozen model screens what the dream asks of a policy in minutes, where a lever run takes hours::
 
-    python benchmarks/dream_policy.py --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/real_4000/Hopper-v5_mi_1 \
+    python benchmarks/dream_policy.py --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/real_4000/Hopper-v5_mi_1 \\
         --env Hopper-v5 --policies zoo --steps 1000000 --every 200000 --dream dream_initial_fraction=1.0 dream_horizon=1000
 """
 
