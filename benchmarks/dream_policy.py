@@ -30,7 +30,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from dream_gap import checkpoint_parser, load_checkpoint
-from report import append_row
+from report import append_row, load_rows
 from sample_efficiency import parse_overrides
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
@@ -86,13 +86,14 @@ def make_policy(agent: MIAgent, kind: str, env_id: str, seed: int, overrides: di
 
 def main() -> None:
     parser = checkpoint_parser(__doc__, "benchmarks/results/dream_policy.jsonl")
-    parser.add_argument("--policies", nargs="+", default=["own", "fresh", "zoo"], choices=POLICIES)
+    parser.add_argument("--policies", nargs="*", default=["own", "fresh", "zoo"], choices=POLICIES, help="none: only --plot")
     parser.add_argument("--project", default="saved", choices=["saved", "on", "off"], help="the dream's project_states")
     parser.add_argument("--steps", type=int, default=300_000, help="dream steps of training per policy")
     parser.add_argument("--every", type=int, default=50_000, help="dream steps between real evaluations")
     parser.add_argument("--n-eval-episodes", type=int, default=10)
     parser.add_argument("--hyperparams", nargs="+", default=[], metavar="[POLICY.]KEY=VALUE", help="a new policy's keywords")
     parser.add_argument("--dream", nargs="+", default=[], metavar="KEY=VALUE", help="MIAgent keywords of the dream")
+    parser.add_argument("--plot", help="PNG of the real return against dream steps of every row of --out for --checkpoint")
     args = parser.parse_args()
     overrides = parse_overrides(args.hyperparams, ["fresh", "zoo", "sac"])
     parsed = parse_overrides(args.dream, ["mi"])
@@ -128,6 +129,32 @@ def main() -> None:
             row["curve"].append({**point, "seconds": round(time.time() - start, 1)})
             print(f"{kind:5s} {done:8d} dream steps: real {real:9.2f}  dream (training episodes) {point['dream']}", flush=True)
         append_row(args.out, row)
+    if args.plot:
+        plot([r for r in load_rows(args.out) if r["checkpoint"] == args.checkpoint], args.plot)
+
+
+def plot(rows: list[dict[str, Any]], path: str) -> None:
+    """Draw each row's curve (real return against dream steps), labelled by its policy, keywords and dream."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not rows:
+        raise SystemExit("no rows of this checkpoint to plot: run some --policies first (or check --out)")
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for row in rows:
+        extras = [f"{k}={v}" for k, v in {**row.get("hyperparams", {}), **row.get("dream", {})}.items()]
+        steps, real = zip(*((p["dream_steps"], p["real"]) for p in row["curve"]), strict=True)
+        ax.plot(steps, real, marker="o", label=" ".join([row["policy"], *extras]))
+    ax.set(xlabel="dream steps in the frozen model", ylabel="real return (deterministic)")
+    name, steps = rows[0]["checkpoint"].rsplit("/", 1)[-1], rows[0]["real_steps"]
+    ax.set_title(f"{rows[0]['env']}: policies in the frozen dream of {name} ({steps:,} real steps)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

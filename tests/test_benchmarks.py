@@ -101,9 +101,11 @@ def test_dream_policy(tmp_path):
     tiny_checkpoint(tmp_path, "Pendulum-v1")
     out = tmp_path / "policy.jsonl"
     args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "Pendulum-v1", "--project", "on", "--n-eval-episodes", "1"]
-    run("dream_policy.py", *args, "--steps", "64", "--every", "32", "--out", str(out), cwd=tmp_path)
+    png = tmp_path / "policy.png"
+    run("dream_policy.py", *args, "--steps", "64", "--every", "32", "--out", str(out), "--plot", str(png), cwd=tmp_path)
     rows = [json.loads(line) for line in out.read_text().splitlines()]
     assert [row["policy"] for row in rows] == ["own", "fresh", "zoo"] and all(row["project_states"] for row in rows)
+    assert png.stat().st_size > 1000
     assert [len(row["curve"]) for row in rows] == [3, 2, 2]  # own: also its return as saved
     for row in rows:  # Pendulum's reward is at most 0 a step, and at least -16.3 (200 steps an episode)
         assert all(-16.3 * 200 <= point["real"] <= 0 for point in row["curve"])
