@@ -135,12 +135,12 @@ class Diagnosis(BaseCallback):
             fitted = th.cat([c.obs for c in agent.real_data.last(agent.n_queue)])
             dist = th.cdist(starts / scale, fitted / scale).min(dim=1).values / np.sqrt(starts.shape[1])
             row["starts_near_fitted"] = float((dist < 0.5).float().mean())
-            env = real_env(agent.env_id) if self.n_gap_starts else None
-            if env is not None and hasattr(env.unwrapped, "set_state"):
-                picks = self.rng.integers(len(obs), size=self.n_gap_starts)
-                pairs = np.array([returns_from(agent, env, obs[i : i + 1], 200, True) for i in picks])
-                row.update(gap_real=float(pairs[:, 0].mean()), gap_dream=float(pairs[:, 1].mean()))
-            if env is not None:
+            if self.n_gap_starts:
+                env = real_env(agent.env_id)
+                if hasattr(env.unwrapped, "set_state"):
+                    picks = self.rng.integers(len(obs), size=self.n_gap_starts)
+                    pairs = np.array([returns_from(agent, env, obs[i : i + 1], 200, True) for i in picks])
+                    row.update(gap_real=float(pairs[:, 0].mean()), gap_dream=float(pairs[:, 1].mean()))
                 env.close()
         std = agent.policy.log_std.exp() if hasattr(agent.policy, "log_std") else None
         half = th.as_tensor((agent.action_space.high - agent.action_space.low) / 2)

@@ -25,6 +25,7 @@ to ``MIAgent.load``. A frozen model screens what the dream asks of a policy in m
 """
 
 import time
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -148,8 +149,8 @@ def plot(rows: list[dict[str, Any]], path: str) -> None:
         steps, real = zip(*((p["dream_steps"], p["real"]) for p in row["curve"]), strict=True)
         ax.plot(steps, real, marker="o", label=" ".join([row["policy"], *extras]))
     ax.set(xlabel="dream steps in the frozen model", ylabel="real return (deterministic)")
-    name, steps = rows[0]["checkpoint"].rsplit("/", 1)[-1], rows[0]["real_steps"]
-    ax.set_title(f"{rows[0]['env']}: policies in the frozen dream of {name} ({steps:,} real steps)")
+    first, name = rows[0], Path(rows[0]["checkpoint"]).name
+    ax.set_title(f"{first['env']}: policies in the frozen dream of {name} ({first['real_steps']:,} real steps)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -149,7 +149,9 @@ class MIDreamLearning(BaseAlgorithm):
         :return: Whether the policy was reset
         """
         every = self.policy_reset_every
-        due = every > 0 and self.generation > 1 and (self.generation - 1) % every == 0
+        if every == 0:
+            return False
+        due = self.generation > 1 and (self.generation - 1) % every == 0
         self.logger.record("dream/policy_reset", int(due))
         if due:
             fresh = type(self.policy)(**self.policy._get_constructor_parameters()).to(self.device)

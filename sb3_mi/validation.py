@@ -29,8 +29,10 @@ def validate_settings(agent: Any) -> None:
         )
     if not isinstance(agent.max_rollbacks, int) or agent.max_rollbacks < 1:
         raise ValueError(f"max_rollbacks must be an integer >= 1, got {agent.max_rollbacks!r}")
-    if not isinstance(agent.n_l2_steps, int) or agent.n_l2_steps < 0:
-        raise ValueError(f"n_l2_steps must be an integer >= 0, got {agent.n_l2_steps!r}")
+    for name in ("n_l2_steps", "policy_reset_every"):  # 0: none, never
+        value = getattr(agent, name)
+        if not isinstance(value, int) or value < 0:
+            raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
     if agent.l2_data not in ("queue", "all"):
         raise ValueError(
             f"l2_data must be 'queue' (the last q generations) or 'all' (all real data kept), got {agent.l2_data!r}"
@@ -77,8 +79,6 @@ def validate_ensemble_settings(agent: Any) -> None:
         )
     if agent.keep_generation_start and not agent.keep_best_policy:
         raise ValueError("keep_generation_start=True adds a candidate to keep_best_policy's selection: set it True too")
-    if not isinstance(agent.policy_reset_every, int) or agent.policy_reset_every < 0:
-        raise ValueError(f"policy_reset_every must be an integer >= 0 (0: never), got {agent.policy_reset_every!r}")
     if agent.validation_starts is not None and not (isinstance(agent.validation_starts, int) and agent.validation_starts >= 1):
         raise ValueError(f"validation_starts must be an integer >= 1 or None (n_dream_envs), got {agent.validation_starts!r}")
 
