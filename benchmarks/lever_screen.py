@@ -98,6 +98,10 @@ LEVERS: dict[str, str] = {
     # frozen 30k dream a new policy with MI's own TRPO settings rose to 1,260 real at 400k dream steps (two generations'
     # worth) where the loop's policy, continued, fell to 137-205: the settings were not what held it back
     "branches_4000_reset2": "n_real_steps=4000 dream_horizon=5 policy_reset_every=2",
+    # real_4000 with real_revert_tolerance 0.1: a policy whose whole real episodes score more than 10% under the last
+    # one kept goes back to it before the dream trains it. HalfCheetah's real_4000 seed 0 reached 2,728 at 30k and fell
+    # to 502 / 160 at 50k / 100k; the cheetahs that flip lose their gait in one generation and never regain it
+    "real_4000_revert": "n_real_steps=4000 real_revert_tolerance=0.1",
 }
 
 

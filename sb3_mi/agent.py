@@ -3,6 +3,7 @@
 from collections import deque
 from typing import Any, ClassVar, TypeVar
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.trpo.policies import MlpPolicy
@@ -137,6 +138,12 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         state cleared, the std at ``sigma_max``) once the real data of the generation are collected, and train in its
         dreams from scratch: a policy shaped by the first, worst models can stay in their gait where a new one finds a
         better one in the same model (the primacy bias, Nikishin et al., 2022; ``dream/policy_reset``). 0: never
+    :param real_revert_tolerance: Not in the paper: after each real collection, the policy that collected it is scored
+        by the mean return of the collection's whole episodes; a score below the reference's (the last policy not
+        reverted) by more than ``real_revert_tolerance`` x |that score| puts the policy back to the reference before it
+        trains in the generation's dreams, so a policy the dream misled does not become the start of the next one (its
+        data still teach the model). ``real/generation_return``, ``real/reference_return``, ``real/reverts``. No extra
+        real steps: the score comes from the data the loop collects anyway. None: off
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -224,6 +231,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         keep_generation_start: bool = False,
         validation_starts: int | None = None,
         policy_reset_every: int = 0,
+        real_revert_tolerance: float | None = None,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -290,6 +298,10 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.validation_ratio, self.validation_revert = validation_ratio, validation_revert
         self.keep_best_policy, self.validation_starts = keep_best_policy, validation_starts
         self.keep_generation_start, self.policy_reset_every = keep_generation_start, policy_reset_every
+        self.real_revert_tolerance, self.n_real_reverts = real_revert_tolerance, 0
+        self.real_returns = np.empty(0)  # the whole episodes' returns of the last real collection
+        self.real_reference: dict[str, th.Tensor] | None = None  # real_revert_tolerance's reference policy, and its score
+        self.real_reference_return: float | None = None
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

@@ -21,6 +21,8 @@ class ModelImitationCallback(BaseCallback):
             collect D_i in the real env with pi_theta         (line 4; the user's callbacks see these steps)
             push pi_theta into the queue Q_pi of length q     (line 5)
             a new pi_theta where policy_reset_every is due    (not in the paper: MIAgent's policy_reset_every)
+            pi_theta back to the last policy not reverted     (not in the paper: MIAgent's real_revert_tolerance)
+              where D_i's whole episodes score it lower
             fit the model's mean by the L2 term, n_l2_steps   (not in the paper: MIAgent's n_l2_steps)
             for N epochs:                                     (line 6)
                 n_transition model-imitation updates          (lines 7-9: Eq. (tloss) and Eq. (hinge-wgan-kai))
@@ -72,6 +74,7 @@ class ModelImitationCallback(BaseCallback):
                 self.collected = True
                 agent.push_policy()  # line 5
                 agent.reset_policy()  # policy_reset_every (not in the paper): a new policy learns in this generation's dreams
+                agent.revert_on_real_drop()  # real_revert_tolerance (not in the paper): back to the last policy not reverted
                 agent.sync_policy_normalization()  # normalize_policy_obs: the pushed copy keeps the statistics it used
                 agent.fit_transition()
             agent.train_transition(agent.n_transition)  # lines 7-9

@@ -47,6 +47,28 @@ def steps_to_end(ends: np.ndarray) -> np.ndarray:
     return out
 
 
+def whole_episode_returns(rewards: np.ndarray, ends: np.ndarray, episode_starts: np.ndarray) -> np.ndarray:
+    """
+    :param rewards: Rewards of a collection, time-major, shape (n_steps, n_envs)
+    :param ends: True where the step ended its episode (terminated or truncated), same shape
+    :param episode_starts: True where the step's observation began an episode, same shape
+    :return: The returns of the episodes that began and ended inside the collection (an episode cut by its start or
+        end is left out), env by env
+    """
+    returns = []
+    for env in range(rewards.shape[1]):
+        total: float | None = None  # None: the current episode began before the collection
+        for reward, end, start in zip(rewards[:, env], ends[:, env], episode_starts[:, env], strict=True):
+            total = 0.0 if start else total
+            if total is not None:
+                total += float(reward)
+                if end:
+                    returns.append(total)
+            if end:
+                total = None
+    return np.array(returns, dtype=np.float64)
+
+
 class RealTransitions:
     """
     The store of real transitions D_0, D_1, ..., one :class:`Generation` each, first in first out past ``buffer_size``.

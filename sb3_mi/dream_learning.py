@@ -65,6 +65,11 @@ class MIDreamLearning(BaseAlgorithm):
     sigma_max: float
     max_rollbacks: int
     policy_reset_every: int
+    real_revert_tolerance: float | None
+    real_returns: np.ndarray
+    real_reference: dict[str, th.Tensor] | None
+    real_reference_return: float | None
+    n_real_reverts: int
 
     def _setup_dream(
         self,
@@ -155,10 +160,42 @@ class MIDreamLearning(BaseAlgorithm):
         self.logger.record("dream/policy_reset", int(due))
         if due:
             fresh = type(self.policy)(**self.policy._get_constructor_parameters()).to(self.device)
-            self.policy.load_state_dict(fresh.state_dict())
-            self.policy.optimizer.state.clear()
+            self._load_policy(fresh.state_dict())
             self.trpo.clip_std()
         return due
+
+    def revert_on_real_drop(self) -> bool:
+        """
+        ``real_revert_tolerance``: score the policy that collected the generation's real data by the mean return of the
+        collection's whole episodes (``real_returns``). Below the reference's score (the last policy that was not
+        reverted) by more than ``real_revert_tolerance`` x |that score|, the policy goes back to the reference's
+        parameters (value net included, the optimiser's state cleared) before it trains in the generation's dreams;
+        otherwise it becomes the reference. A collection without a whole episode is not scored. Called once the
+        generation's real data are collected and its policy queued (the queue keeps the policy that collected them).
+
+        :return: Whether the policy was reverted
+        """
+        if self.real_revert_tolerance is None or len(self.real_returns) == 0:
+            return False
+        score = float(np.mean(self.real_returns))
+        reference = self.real_reference_return
+        reverted = reference is not None and score < reference - self.real_revert_tolerance * abs(reference)
+        if reverted:
+            assert self.real_reference is not None
+            self._load_policy(self.real_reference)
+            self.n_real_reverts += 1
+        else:
+            self.real_reference = {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
+            self.real_reference_return = reference = score
+        self.logger.record("real/generation_return", score)
+        self.logger.record("real/reference_return", reference)
+        self.logger.record("real/reverts", self.n_real_reverts)
+        return reverted
+
+    def _load_policy(self, state: dict[str, th.Tensor]) -> None:
+        """Put ``state`` into the policy in place (every reference to it stays valid) and clear its optimiser's state."""
+        self.policy.load_state_dict(state)
+        self.policy.optimizer.state.clear()
 
     def reset_dream(self, new_generation: bool = False) -> None:
         """

@@ -8,6 +8,8 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import obs_as_tensor
 
+from sb3_mi.data import whole_episode_returns
+
 if TYPE_CHECKING:
     from sb3_mi.agent import MIAgent
 
@@ -15,8 +17,9 @@ if TYPE_CHECKING:
 def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool:
     """
     Act with the agent's current policy in the real env for ``n_steps`` steps (rounded up to a multiple of the number of
-    envs), store D_i with the true last observations of finished episodes, and update the state normaliser. Like
-    SB3's ``collect_rollouts``, it calls the user's callbacks after every real vector step and counts ``num_timesteps``.
+    envs), store D_i with the true last observations of finished episodes, keep the returns of the episodes that began
+    and ended in it (``real_returns``) and update the state normaliser. Like SB3's ``collect_rollouts``, it calls the
+    user's callbacks after every real vector step and counts ``num_timesteps``.
 
     :param agent: The MIAgent
     :param callback: The user's callbacks
@@ -77,7 +80,10 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
             continue_training = False
             break
     callback.on_rollout_end()
-    chunk = agent.real_data.add(agent.generation, *(np.stack(record[key]) for key in record))
+    data = {key: np.stack(values) for key, values in record.items()}
+    chunk = agent.real_data.add(agent.generation, *data.values())
+    ends = data["terminated"] | data["truncated"]
+    agent.real_returns = whole_episode_returns(data["rewards"], ends, data["episode_starts"])  # real_revert_tolerance
     agent.transition.observe(chunk.obs, chunk.next_obs)
     agent.timings["real_collection"] += time.perf_counter() - start
     return continue_training

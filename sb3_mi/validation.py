@@ -33,6 +33,14 @@ def validate_settings(agent: Any) -> None:
         value = getattr(agent, name)
         if not isinstance(value, int) or value < 0:
             raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+    tolerance = agent.real_revert_tolerance
+    if tolerance is not None and not tolerance >= 0:
+        raise ValueError(f"real_revert_tolerance must be >= 0 or None, got {tolerance!r}")
+    if tolerance is not None and agent.policy_reset_every > 0:
+        raise ValueError(
+            "real_revert_tolerance and policy_reset_every both replace the policy once a generation's data are "
+            "collected: set one of them (real_revert_tolerance=None or policy_reset_every=0)"
+        )
     if agent.l2_data not in ("queue", "all"):
         raise ValueError(
             f"l2_data must be 'queue' (the last q generations) or 'all' (all real data kept), got {agent.l2_data!r}"

@@ -8,7 +8,7 @@ import pytest
 import torch as th
 from torch import nn
 
-from sb3_mi.data import steps_to_end
+from sb3_mi.data import steps_to_end, whole_episode_returns
 from sb3_mi.dynamics.critic import Critic, gradient_penalty, hinge_loss, wasserstein_estimate
 from sb3_mi.dynamics.normalizer import RunningNormalizer
 from sb3_mi.dynamics.ppo import LOG_RATIO_BOUND, gae, ppo_objective, transition_loss
@@ -120,6 +120,16 @@ def test_log_prob_is_gaussian():
 
 def test_steps_to_end():
     assert steps_to_end(np.array([False, False, True, False, True])).tolist() == [3, 2, 1, 2, 1]
+
+
+def test_whole_episode_returns_leave_out_the_episodes_cut_by_the_collection():
+    # env 0: an episode begun before the collection (2 steps), a whole one (1 + 2), one cut at the end (4)
+    # env 1: a whole one (5 + 6 + 7), a whole one-step one (8), then one cut at the end (9)
+    rewards = np.array([[1.0, 5.0], [1.0, 6.0], [1.0, 7.0], [2.0, 8.0], [4.0, 9.0]])
+    ends = np.array([[False, False], [True, False], [False, True], [True, True], [False, False]])
+    starts = np.array([[False, True], [False, False], [True, False], [False, True], [True, True]])
+    assert whole_episode_returns(rewards, ends, starts).tolist() == [3.0, 18.0, 8.0]
+    assert whole_episode_returns(rewards[:2], ends[:2], np.zeros((2, 2), dtype=bool)).size == 0
 
 
 @pytest.mark.parametrize("n_models", [1, 3])

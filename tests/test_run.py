@@ -210,6 +210,38 @@ def test_policy_reset_every_starts_a_new_policy_in_the_due_generations(tiny):
         MIAgent("MlpPolicy", "Pendulum-v1", policy_reset_every=-1)
 
 
+def test_real_revert_tolerance_puts_back_the_last_policy_the_real_env_did_not_score_lower(tiny, tmp_path):
+    """The real returns of generations 1-5 are scripted -100, -50, -500, -60, -40: with tolerance 0.1 the third and
+    fourth generations (below -50 - 5) train the second generation's policy again, the others their own."""
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, real_revert_tolerance=0.1, **tiny)
+    policy, revert, scripted, reverts = agent.policy, agent.revert_on_real_drop, iter([-100, -50, -500, -60, -40]), []
+
+    def spy() -> bool:
+        # the collection of 200 steps is one whole Pendulum episode, the one the Monitor saw
+        assert agent.real_returns.shape == (1,) and agent.real_returns[0] == pytest.approx(agent.ep_info_buffer[-1]["r"])
+        agent.real_returns = np.array([float(next(scripted))])
+        before = {k: v.clone() for k, v in policy.state_dict().items()}
+        reference = None if agent.real_reference is None else {k: v.clone() for k, v in agent.real_reference.items()}
+        reverted = revert()
+        reverts.append(reverted)
+        kept = reference if reverted else before
+        assert kept is not None and all(th.equal(policy.state_dict()[k], kept[k]) for k in kept)
+        assert all(th.equal(agent.real_reference[k], kept[k]) for k in kept)  # type: ignore[index]
+        assert len(policy.optimizer.state) == 0 or not reverted
+        return reverted
+
+    agent.revert_on_real_drop = spy  # type: ignore[method-assign]
+    agent.learn(1000)  # five generations of 200 real steps
+    assert reverts == [False, False, True, True, False]
+    assert agent.n_real_reverts == 2 and agent.real_reference_return == -40
+    assert agent.policy is policy is agent.trpo.policy
+    del agent.revert_on_real_drop  # the spy is not saved
+    agent.save(tmp_path / "mi.zip")
+    loaded = MIAgent.load(tmp_path / "mi.zip")
+    assert loaded.n_real_reverts == 2 and loaded.real_reference_return == -40
+    assert all(th.equal(loaded.real_reference[k], v) for k, v in agent.real_reference.items())  # type: ignore[union-attr,index]
+
+
 def test_queueing_a_gsde_policy_keeps_its_noise_and_the_random_stream(tiny):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, use_sde=True, sde_sample_freq=4, **tiny)
     agent.policy.reset_noise()

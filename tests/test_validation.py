@@ -49,6 +49,8 @@ def test_vec_normalize_obs_is_refused():
         (dict(model_loss="mse"), "model_loss must be 'wgan'"),
         (dict(eta=-1.0), "eta must be >= 0"),
         (dict(reward_fn=3), "reward_fn must be a callable"),
+        (dict(real_revert_tolerance=-0.1), "real_revert_tolerance must be >= 0"),
+        (dict(real_revert_tolerance=0.1, policy_reset_every=2), "set one of them"),
     ],
 )
 def test_inconsistent_settings_are_refused(kwargs, match):
