@@ -102,6 +102,9 @@ LEVERS: dict[str, str] = {
     # one kept goes back to it before the dream trains it. HalfCheetah's real_4000 seed 0 reached 2,728 at 30k and fell
     # to 502 / 160 at 50k / 100k; the cheetahs that flip lose their gait in one generation and never regain it
     "real_4000_revert": "n_real_steps=4000 real_revert_tolerance=0.1",
+    # real_4000_revert with real_revert_shrink 0.5: on HalfCheetah the dream led the policy below its start in 8 of the
+    # first 10 generations of real_4000_revert's seed 0 (a revert each); a shorter dream step from the start kept
+    "real_4000_revert_shrink": "n_real_steps=4000 real_revert_tolerance=0.1 real_revert_shrink=0.5",
 }
 
 

@@ -144,6 +144,10 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         trains in the generation's dreams, so a policy the dream misled does not become the start of the next one (its
         data still teach the model). ``real/generation_return``, ``real/reference_return``, ``real/reverts``. No extra
         real steps: the score comes from the data the loop collects anyway. None: off
+    :param real_revert_shrink: Not in the paper: with ``real_revert_tolerance``, a revert multiplies the TRPO
+        iterations an epoch of the next generations by this factor (at least 1) and a pass divides them by it (at most
+        ``n_policy``), so the dream moves the policy less far from a start the real env kept where the dream misled it
+        (``real/policy_iterations``). 1: always ``n_policy``
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -232,6 +236,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         validation_starts: int | None = None,
         policy_reset_every: int = 0,
         real_revert_tolerance: float | None = None,
+        real_revert_shrink: float = 1.0,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -299,6 +304,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.keep_best_policy, self.validation_starts = keep_best_policy, validation_starts
         self.keep_generation_start, self.policy_reset_every = keep_generation_start, policy_reset_every
         self.real_revert_tolerance, self.n_real_reverts = real_revert_tolerance, 0
+        self.real_revert_shrink, self.real_n_policy = real_revert_shrink, None  # None: n_policy
         self.real_returns = np.empty(0)  # the whole episodes' returns of the last real collection
         self.real_reference: dict[str, th.Tensor] | None = None  # real_revert_tolerance's reference policy, and its score
         self.real_reference_return: float | None = None

@@ -50,11 +50,12 @@ class ModelImitationCallback(BaseCallback):
         if not self.continue_training:
             return
         agent = self.agent
-        in_epoch = self.iteration % agent.n_policy
+        n_policy = agent.policy_iterations  # n_policy (fewer after reverts with real_revert_shrink)
+        in_epoch = self.iteration % n_policy
         end = self.iteration > 0 and in_epoch == 0  # the epoch's last TRPO iteration is done
-        if agent.validation_stops(agent.n_policy if end else in_epoch, end) and not end:  # no longer improves on most
-            self.iteration += agent.n_policy - in_epoch  # skip the epoch's remaining TRPO iterations
-        if self.iteration % agent.n_policy == 0:
+        if agent.validation_stops(n_policy if end else in_epoch, end) and not end:  # no longer improves on most
+            self.iteration += n_policy - in_epoch  # skip the epoch's remaining TRPO iterations
+        if self.iteration % n_policy == 0:
             if self.epoch % agent.n_epochs == 0:
                 if self.collected:
                     agent.logger.record("dream/policy_iterations", self.n_iterations)

@@ -70,6 +70,9 @@ class MIDreamLearning(BaseAlgorithm):
     real_reference: dict[str, th.Tensor] | None
     real_reference_return: float | None
     n_real_reverts: int
+    real_revert_shrink: float
+    n_policy: int
+    real_n_policy: int | None
 
     def _setup_dream(
         self,
@@ -170,7 +173,9 @@ class MIDreamLearning(BaseAlgorithm):
         collection's whole episodes (``real_returns``). Below the reference's score (the last policy that was not
         reverted) by more than ``real_revert_tolerance`` x |that score|, the policy goes back to the reference's
         parameters (value net included, the optimiser's state cleared) before it trains in the generation's dreams;
-        otherwise it becomes the reference. A collection without a whole episode is not scored. Called once the
+        otherwise it becomes the reference. With ``real_revert_shrink`` < 1 the generation's TRPO iterations an epoch
+        (``policy_iterations``) are multiplied by it after a revert and divided by it after a pass (at least 1, at most
+        ``n_policy``). A collection without a whole episode is not scored. Called once the
         generation's real data are collected and its policy queued (the queue keeps the policy that collected them).
 
         :return: Whether the policy was reverted
@@ -187,10 +192,20 @@ class MIDreamLearning(BaseAlgorithm):
         else:
             self.real_reference = {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
             self.real_reference_return = reference = score
+        if self.real_revert_shrink < 1.0:  # the dream's step: shorter after a revert, longer (up to n_policy) after a pass
+            factor = self.real_revert_shrink if reverted else 1.0 / self.real_revert_shrink
+            self.real_n_policy = int(min(self.n_policy, max(1, round(self.policy_iterations * factor))))
         self.logger.record("real/generation_return", score)
         self.logger.record("real/reference_return", reference)
         self.logger.record("real/reverts", self.n_real_reverts)
+        if self.real_revert_shrink < 1.0:
+            self.logger.record("real/policy_iterations", self.policy_iterations)
         return reverted
+
+    @property
+    def policy_iterations(self) -> int:
+        """:return: TRPO iterations an epoch in this generation: ``n_policy`` (fewer after reverts: ``real_revert_shrink``)"""
+        return self.n_policy if self.real_n_policy is None else self.real_n_policy
 
     def _load_policy(self, state: dict[str, th.Tensor]) -> None:
         """Put ``state`` into the policy in place (every reference to it stays valid) and clear its optimiser's state."""

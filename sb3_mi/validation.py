@@ -33,14 +33,7 @@ def validate_settings(agent: Any) -> None:
         value = getattr(agent, name)
         if not isinstance(value, int) or value < 0:
             raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
-    tolerance = agent.real_revert_tolerance
-    if tolerance is not None and not tolerance >= 0:
-        raise ValueError(f"real_revert_tolerance must be >= 0 or None, got {tolerance!r}")
-    if tolerance is not None and agent.policy_reset_every > 0:
-        raise ValueError(
-            "real_revert_tolerance and policy_reset_every both replace the policy once a generation's data are "
-            "collected: set one of them (real_revert_tolerance=None or policy_reset_every=0)"
-        )
+    validate_revert_settings(agent)
     if agent.l2_data not in ("queue", "all"):
         raise ValueError(
             f"l2_data must be 'queue' (the last q generations) or 'all' (all real data kept), got {agent.l2_data!r}"
@@ -53,6 +46,27 @@ def validate_settings(agent: Any) -> None:
     for name in ("reward_fn", "termination_fn"):
         if getattr(agent, name) is not None and not callable(getattr(agent, name)):
             raise ValueError(f"{name} must be a callable (obs, action, next_obs) -> tensor of shape (batch,), or None")
+
+
+def validate_revert_settings(agent: Any) -> None:
+    """
+    :param agent: An MIAgent whose constructor arguments are set
+    :raises ValueError: If ``real_revert_tolerance`` or ``real_revert_shrink`` is invalid, or set beside an option that
+        also replaces the policy
+    """
+    tolerance = agent.real_revert_tolerance
+    if tolerance is not None and not tolerance >= 0:
+        raise ValueError(f"real_revert_tolerance must be >= 0 or None, got {tolerance!r}")
+    if not 0 < agent.real_revert_shrink <= 1 or (agent.real_revert_shrink < 1 and tolerance is None):
+        raise ValueError(
+            f"real_revert_shrink must be in (0, 1] (1: off), and below 1 only with real_revert_tolerance set, got "
+            f"{agent.real_revert_shrink!r} with real_revert_tolerance={tolerance!r}"
+        )
+    if tolerance is not None and agent.policy_reset_every > 0:
+        raise ValueError(
+            "real_revert_tolerance and policy_reset_every both replace the policy once a generation's data are "
+            "collected: set one of them (real_revert_tolerance=None or policy_reset_every=0)"
+        )
 
 
 def validate_ensemble_settings(agent: Any) -> None:

@@ -212,11 +212,15 @@ def test_policy_reset_every_starts_a_new_policy_in_the_due_generations(tiny):
 
 def test_real_revert_tolerance_puts_back_the_last_policy_the_real_env_did_not_score_lower(tiny, tmp_path):
     """The real returns of generations 1-5 are scripted -100, -50, -500, -60, -40: with tolerance 0.1 the third and
-    fourth generations (below -50 - 5) train the second generation's policy again, the others their own."""
-    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, real_revert_tolerance=0.1, **tiny)
+    fourth generations (below -50 - 5) train the second generation's policy again, the others their own; with
+    real_revert_shrink 0.5 their TRPO iterations an epoch go 4, 4, 2, 1, 2."""
+    tiny.update(n_policy=4, n_epochs=2)
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, real_revert_tolerance=0.1, real_revert_shrink=0.5, **tiny)
     policy, revert, scripted, reverts = agent.policy, agent.revert_on_real_drop, iter([-100, -50, -500, -60, -40]), []
+    dream_steps, iterations = [], []
 
     def spy() -> bool:
+        dream_steps.append(agent.trpo.num_timesteps)
         # the collection of 200 steps is one whole Pendulum episode, the one the Monitor saw
         assert agent.real_returns.shape == (1,) and agent.real_returns[0] == pytest.approx(agent.ep_info_buffer[-1]["r"])
         agent.real_returns = np.array([float(next(scripted))])
@@ -228,11 +232,17 @@ def test_real_revert_tolerance_puts_back_the_last_policy_the_real_env_did_not_sc
         assert kept is not None and all(th.equal(policy.state_dict()[k], kept[k]) for k in kept)
         assert all(th.equal(agent.real_reference[k], kept[k]) for k in kept)  # type: ignore[index]
         assert len(policy.optimizer.state) == 0 or not reverted
+        iterations.append(agent.policy_iterations)
         return reverted
 
     agent.revert_on_real_drop = spy  # type: ignore[method-assign]
     agent.learn(1000)  # five generations of 200 real steps
     assert reverts == [False, False, True, True, False]
+    assert iterations == [4, 4, 2, 1, 2]
+    per_iteration = tiny["n_steps"] * tiny["n_dream_envs"]  # dream steps of one TRPO iteration
+    # the last generation's steps, and one vector step of the rollout the loop stops in
+    steps = [*np.diff(dream_steps).tolist(), agent.trpo.num_timesteps - dream_steps[-1] - tiny["n_dream_envs"]]
+    assert steps == [2 * n * per_iteration for n in iterations]
     assert agent.n_real_reverts == 2 and agent.real_reference_return == -40
     assert agent.policy is policy is agent.trpo.policy
     del agent.revert_on_real_drop  # the spy is not saved

@@ -51,6 +51,8 @@ def test_vec_normalize_obs_is_refused():
         (dict(reward_fn=3), "reward_fn must be a callable"),
         (dict(real_revert_tolerance=-0.1), "real_revert_tolerance must be >= 0"),
         (dict(real_revert_tolerance=0.1, policy_reset_every=2), "set one of them"),
+        (dict(real_revert_shrink=0.5), "only with real_revert_tolerance"),
+        (dict(real_revert_tolerance=0.1, real_revert_shrink=0.0), "real_revert_shrink must be in"),
     ],
 )
 def test_inconsistent_settings_are_refused(kwargs, match):
