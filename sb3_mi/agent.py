@@ -140,7 +140,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         better one in the same model (the primacy bias, Nikishin et al., 2022; ``dream/policy_reset``). 0: never
     :param real_revert_tolerance: Not in the paper: after each real collection, the policy that collected it is scored
         by the mean return of the collection's whole episodes; a score below the reference's (the last policy not
-        reverted) by more than ``real_revert_tolerance`` x |that score| puts the policy back to the reference before it
+        reverted) by more than ``real_revert_tolerance`` x abs(that score) puts the policy back to the reference before it
         trains in the generation's dreams, so a policy the dream misled does not become the start of the next one (its
         data still teach the model). ``real/generation_return``, ``real/reference_return``, ``real/reverts``. No extra
         real steps: the score comes from the data the loop collects anyway. None: off

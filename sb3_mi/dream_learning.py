@@ -171,7 +171,7 @@ class MIDreamLearning(BaseAlgorithm):
         """
         ``real_revert_tolerance``: score the policy that collected the generation's real data by the mean return of the
         collection's whole episodes (``real_returns``). Below the reference's score (the last policy that was not
-        reverted) by more than ``real_revert_tolerance`` x |that score|, the policy goes back to the reference's
+        reverted) by more than ``real_revert_tolerance`` x abs(that score), the policy goes back to the reference's
         parameters (value net included, the optimiser's state cleared) before it trains in the generation's dreams;
         otherwise it becomes the reference. With ``real_revert_shrink`` < 1 the generation's TRPO iterations an epoch
         (``policy_iterations``) are multiplied by it after a revert and divided by it after a pass (at least 1, at most
