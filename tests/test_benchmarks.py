@@ -257,7 +257,11 @@ def test_reference_policy_evaluates_the_kept_policy_beside_the_final_one(tmp_pat
     row = json.loads(out.read_text())
     assert row["real_steps"] == 200 and row["reverts"] == 0 and "its reference" in stdout
     assert 0 < row["final_mean"] <= 1000 and 0 < row["reference_mean"] <= 1000 and row["reference_score"] > 0
-    tiny_checkpoint(tmp_path)  # without the option
+    from sb3_mi import MIAgent
+
+    agent = MIAgent.load(tmp_path / "ckpt.zip")
+    agent.real_reference = None  # as without the option
+    agent.save(tmp_path / "ckpt.zip")
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "reference_policy.py"), *args], capture_output=True)
     assert result.returncode != 0 and b"real_revert_tolerance" in result.stderr
 
