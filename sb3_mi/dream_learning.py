@@ -5,6 +5,7 @@ transition model, reset after each model update, checked by ME-TRPO's policy val
 
 import sys
 import time
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -70,6 +71,7 @@ class MIDreamLearning(BaseAlgorithm):
     real_reference: dict[str, th.Tensor] | None
     real_reference_return: float | None
     n_real_reverts: int
+    policy_queue: deque[dict[str, th.Tensor]]
     real_revert_shrink: float
     n_policy: int
     real_n_policy: int | None
@@ -189,17 +191,16 @@ class MIDreamLearning(BaseAlgorithm):
             assert self.real_reference is not None
             self._load_policy(self.real_reference)
             self.n_real_reverts += 1
-        else:
-            self.real_reference = {k: v.detach().clone() for k, v in self.policy.state_dict().items()}
-            self.real_reference_return = reference = score
+        else:  # the queue's newest entry is this policy's frozen copy (push_policy ran just before): no second copy
+            self.real_reference, self.real_reference_return = self.policy_queue[-1], score
+            reference = score
         if self.real_revert_shrink < 1.0:  # the dream's step: shorter after a revert, longer (up to n_policy) after a pass
             factor = self.real_revert_shrink if reverted else 1.0 / self.real_revert_shrink
             self.real_n_policy = int(min(self.n_policy, max(1, round(self.policy_iterations * factor))))
+            self.logger.record("real/policy_iterations", self.policy_iterations)
         self.logger.record("real/generation_return", score)
         self.logger.record("real/reference_return", reference)
         self.logger.record("real/reverts", self.n_real_reverts)
-        if self.real_revert_shrink < 1.0:
-            self.logger.record("real/policy_iterations", self.policy_iterations)
         return reverted
 
     @property
