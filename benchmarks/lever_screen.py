@@ -105,6 +105,10 @@ LEVERS: dict[str, str] = {
     # real_4000_revert with real_revert_shrink 0.5: on HalfCheetah the dream led the policy below its start in 8 of the
     # first 10 generations of real_4000_revert's seed 0 (a revert each); a shorter dream step from the start kept
     "real_4000_revert_shrink": "n_real_steps=4000 real_revert_tolerance=0.1 real_revert_shrink=0.5",
+    # real_4000_revert with real_revert_noise 1: a revert also needs the drop beyond one standard error of the two
+    # scores' difference. The four episodes of one HalfCheetah collection spread by a median 54-282 (sample std, the
+    # three real_4000_revert seeds), so a score's standard error was as large as the tolerance itself
+    "real_4000_revert_noise": "n_real_steps=4000 real_revert_tolerance=0.1 real_revert_noise=1.0",
     # The two HalfCheetah winners together (issue 12's protocol, step 2): ensemble_4000 (1,241.8 at 100k, 3 seeds) with
     # real_4000_revert's reverts (1,825.0): the members' recoveries from flips, and the real env's veto on a generation
     "ensemble_4000_revert": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 real_revert_tolerance=0.1",

@@ -144,6 +144,10 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         trains in the generation's dreams, so a policy the dream misled does not become the start of the next one (its
         data still teach the model). ``real/generation_return``, ``real/reference_return``, ``real/reverts``. No extra
         real steps: the score comes from the data the loop collects anyway. None: off
+    :param real_revert_noise: Not in the paper: with ``real_revert_tolerance``, a revert also needs the score below the
+        reference's by this many standard errors of the two scores' difference (from the spread of each collection's
+        episode returns; :func:`sb3_mi.dream_learning.revert_bar`, ``real/revert_bar``), so a few noisy episodes do not
+        decide. 0: the tolerance alone
     :param real_revert_shrink: Not in the paper: with ``real_revert_tolerance``, a revert multiplies the TRPO
         iterations an epoch of the next generations by this factor (at least 1) and a pass divides them by it (at most
         ``n_policy``), so the dream moves the policy less far from a start the real env kept where the dream misled it
@@ -237,6 +241,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         policy_reset_every: int = 0,
         real_revert_tolerance: float | None = None,
         real_revert_shrink: float = 1.0,
+        real_revert_noise: float = 0.0,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -308,6 +313,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.real_returns = np.empty(0)  # the whole episodes' returns of the last real collection
         self.real_reference: dict[str, th.Tensor] | None = None  # real_revert_tolerance's reference policy, and its score
         self.real_reference_return: float | None = None
+        self.real_revert_noise, self.real_reference_se = real_revert_noise, 0.0  # the reference score's standard error
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

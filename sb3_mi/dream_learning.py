@@ -26,6 +26,26 @@ from sb3_mi.policy_validation import PolicyValidation
 from sb3_mi.trpo import MITRPO
 
 
+def standard_error(returns: np.ndarray) -> float:
+    """:return: The standard error of the mean of ``returns`` (sample std / sqrt(n)); 0 for fewer than two returns"""
+    return float(np.std(returns, ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else 0.0
+
+
+def revert_bar(reference: float, reference_se: float, se: float, tolerance: float, noise: float) -> float:
+    """
+    The score under which ``real_revert_tolerance`` puts the policy back (not in the paper):
+    ``reference - tolerance * abs(reference) - noise * sqrt(reference_se ** 2 + se ** 2)``.
+
+    :param reference: The reference policy's score (the mean return of its collection's whole episodes)
+    :param reference_se: The standard error of that score
+    :param se: The standard error of the new policy's score
+    :param tolerance: ``real_revert_tolerance``: the drop allowed, a fraction of abs(reference)
+    :param noise: ``real_revert_noise``: the drop allowed beyond it, in standard errors of the two scores' difference
+    :return: The bar
+    """
+    return reference - tolerance * abs(reference) - noise * float(np.hypot(reference_se, se))
+
+
 class MIDreamLearning(BaseAlgorithm):
     """
     The dream of :class:`sb3_mi.MIAgent` (its :class:`DreamDynamics`, :class:`DreamVecEnv` and the inner TRPO that
@@ -70,6 +90,8 @@ class MIDreamLearning(BaseAlgorithm):
     real_returns: np.ndarray
     real_reference: dict[str, th.Tensor] | None
     real_reference_return: float | None
+    real_reference_se: float
+    real_revert_noise: float
     n_real_reverts: int
     policy_queue: deque[dict[str, th.Tensor]]
     real_revert_shrink: float
@@ -173,9 +195,10 @@ class MIDreamLearning(BaseAlgorithm):
         """
         ``real_revert_tolerance``: score the policy that collected the generation's real data by the mean return of the
         collection's whole episodes (``real_returns``). Below the reference's score (the last policy that was not
-        reverted) by more than ``real_revert_tolerance`` x abs(that score), the policy goes back to the reference's
-        parameters (value net included, the optimiser's state cleared) before it trains in the generation's dreams;
-        otherwise it becomes the reference. With ``real_revert_shrink`` < 1 the generation's TRPO iterations an epoch
+        reverted) by more than ``real_revert_tolerance`` x abs(that score) and ``real_revert_noise`` standard errors of
+        the two scores' difference (:func:`revert_bar`), the policy goes back to the reference's parameters (value
+        net included, the optimiser's state cleared) before it trains in the generation's dreams; otherwise it becomes
+        the reference. With ``real_revert_shrink`` < 1 the generation's TRPO iterations an epoch
         (``policy_iterations``) are multiplied by it after a revert and divided by it after a pass (at least 1, at most
         ``n_policy``). A collection without a whole episode is not scored. Called once the
         generation's real data are collected and its policy queued (the queue keeps the policy that collected them).
@@ -184,15 +207,20 @@ class MIDreamLearning(BaseAlgorithm):
         """
         if self.real_revert_tolerance is None or len(self.real_returns) == 0:
             return False
-        score = float(np.mean(self.real_returns))
+        score, se = float(np.mean(self.real_returns)), standard_error(self.real_returns)
         reference = self.real_reference_return
-        reverted = reference is not None and score < reference - self.real_revert_tolerance * abs(reference)
+        bar = None
+        if reference is not None:
+            bar = revert_bar(reference, self.real_reference_se, se, self.real_revert_tolerance, self.real_revert_noise)
+            self.logger.record("real/revert_bar", bar)
+        reverted = bar is not None and score < bar
         if reverted:
             assert self.real_reference is not None
             self._load_policy(self.real_reference)
             self.n_real_reverts += 1
         else:  # the queue's newest entry is this policy's frozen copy (push_policy ran just before): no second copy
             self.real_reference, self.real_reference_return = self.policy_queue[-1], score
+            self.real_reference_se = se
             reference = score
         if self.real_revert_shrink < 1.0:  # the dream's step: shorter after a revert, longer (up to n_policy) after a pass
             factor = self.real_revert_shrink if reverted else 1.0 / self.real_revert_shrink

@@ -51,8 +51,8 @@ def validate_settings(agent: Any) -> None:
 def validate_revert_settings(agent: Any) -> None:
     """
     :param agent: An MIAgent whose constructor arguments are set
-    :raises ValueError: If ``real_revert_tolerance`` or ``real_revert_shrink`` is invalid, or set beside an option that
-        also replaces the policy
+    :raises ValueError: If ``real_revert_tolerance``, ``real_revert_shrink`` or ``real_revert_noise`` is invalid, or
+        set beside an option that also replaces the policy
     """
     tolerance = agent.real_revert_tolerance
     if tolerance is not None and not tolerance >= 0:
@@ -61,6 +61,11 @@ def validate_revert_settings(agent: Any) -> None:
         raise ValueError(
             f"real_revert_shrink must be in (0, 1] (1: off), and below 1 only with real_revert_tolerance set, got "
             f"{agent.real_revert_shrink!r} with real_revert_tolerance={tolerance!r}"
+        )
+    if not agent.real_revert_noise >= 0 or (agent.real_revert_noise > 0 and tolerance is None):
+        raise ValueError(
+            f"real_revert_noise must be >= 0 (0: off), and above 0 only with real_revert_tolerance set, got "
+            f"{agent.real_revert_noise!r} with real_revert_tolerance={tolerance!r}"
         )
     if tolerance is not None and agent.policy_reset_every > 0:
         raise ValueError(

@@ -9,6 +9,7 @@ import torch as th
 from torch import nn
 
 from sb3_mi.data import steps_to_end, whole_episode_returns
+from sb3_mi.dream_learning import revert_bar, standard_error
 from sb3_mi.dynamics.critic import Critic, gradient_penalty, hinge_loss, wasserstein_estimate
 from sb3_mi.dynamics.normalizer import RunningNormalizer
 from sb3_mi.dynamics.ppo import LOG_RATIO_BOUND, gae, ppo_objective, transition_loss
@@ -130,6 +131,17 @@ def test_whole_episode_returns_leave_out_the_episodes_cut_by_the_collection():
     starts = np.array([[False, True], [False, False], [True, False], [False, True], [True, True]])
     assert whole_episode_returns(rewards, ends, starts).tolist() == [3.0, 18.0, 8.0]
     assert whole_episode_returns(rewards[:2], ends[:2], np.zeros((2, 2), dtype=bool)).size == 0
+
+
+def test_revert_bar_drops_by_the_tolerance_and_the_standard_errors_of_the_difference():
+    # standard errors: [-100, -120, -80]: std 20 (ddof 1) / sqrt(3); [-100, -140]: std 28.28 / sqrt(2) = 20
+    assert standard_error(np.array([-100.0, -120.0, -80.0])) == pytest.approx(20 / math.sqrt(3))
+    assert standard_error(np.array([-100.0, -140.0])) == pytest.approx(20.0)
+    assert standard_error(np.array([5.0])) == 0.0  # one episode: no spread to read
+    # -100 - 0.1 * 100 - 2 * sqrt(3^2 + 4^2) = -120; without the noise term -110; a positive reference alike
+    assert revert_bar(-100.0, 3.0, 4.0, tolerance=0.1, noise=2.0) == pytest.approx(-120.0)
+    assert revert_bar(-100.0, 3.0, 4.0, tolerance=0.1, noise=0.0) == pytest.approx(-110.0)
+    assert revert_bar(200.0, 3.0, 4.0, tolerance=0.1, noise=1.0) == pytest.approx(175.0)
 
 
 @pytest.mark.parametrize("n_models", [1, 3])

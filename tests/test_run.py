@@ -252,6 +252,25 @@ def test_real_revert_tolerance_puts_back_the_last_policy_the_real_env_did_not_sc
     assert all(th.equal(loaded.real_reference[k], v) for k, v in agent.real_reference.items())  # type: ignore[union-attr,index]
 
 
+def test_real_revert_noise_lets_a_drop_within_the_scores_noise_pass(tiny):
+    """Reference: returns -100, -120, -80 (score -100, standard error 11.55). The next collection -100, -140 (score
+    -120, standard error 20) is under tolerance 0.1's bar (-110), not under the bar one standard error of the
+    difference lower (-110 - 23.09): reverted without real_revert_noise, kept with it."""
+    from stable_baselines3.common.logger import configure
+
+    for noise, reverted in ((0.0, True), (1.0, False)):
+        agent = MIAgent("MlpPolicy", "Pendulum-v1", real_revert_tolerance=0.1, real_revert_noise=noise, **tiny)
+        agent.set_logger(configure(None, []))
+        for returns in ([-100.0, -120.0, -80.0], [-100.0, -140.0]):
+            agent.policy_queue.append({k: v.clone() for k, v in agent.policy.state_dict().items()})
+            agent.real_returns = np.array(returns)
+            result = agent.revert_on_real_drop()
+        assert result is reverted and agent.n_real_reverts == int(reverted)
+        assert agent.real_reference_return == (-100.0 if reverted else -120.0)
+        assert agent.real_reference_se == pytest.approx(11.547 if reverted else 20.0, abs=1e-3)
+        assert agent.logger.name_to_value["real/revert_bar"] == pytest.approx(-110.0 - noise * 23.094, abs=1e-3)
+
+
 def test_queueing_a_gsde_policy_keeps_its_noise_and_the_random_stream(tiny):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, use_sde=True, sde_sample_freq=4, **tiny)
     agent.policy.reset_noise()

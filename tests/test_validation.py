@@ -53,6 +53,8 @@ def test_vec_normalize_obs_is_refused():
         (dict(real_revert_tolerance=0.1, policy_reset_every=2), "set one of them"),
         (dict(real_revert_shrink=0.5), "only with real_revert_tolerance"),
         (dict(real_revert_tolerance=0.1, real_revert_shrink=0.0), "real_revert_shrink must be in"),
+        (dict(real_revert_tolerance=0.1, real_revert_noise=-1.0), "real_revert_noise must be >= 0"),
+        (dict(real_revert_noise=1.0), "only with real_revert_tolerance"),
     ],
 )
 def test_inconsistent_settings_are_refused(kwargs, match):
