@@ -107,7 +107,7 @@ LEVERS: dict[str, str] = {
     "real_4000_revert_shrink": "n_real_steps=4000 real_revert_tolerance=0.1 real_revert_shrink=0.5",
     # real_4000_revert with real_revert_noise 1: a revert also needs the drop beyond one standard error of the two
     # scores' difference. The four episodes of one HalfCheetah collection spread by a median 54-282 (sample std, the
-    # three real_4000_revert seeds), so a score's standard error was as large as the tolerance itself
+    # three real_4000_revert seeds), so a score's standard error (a median 27-156) was of the tolerance's size (73-169)
     "real_4000_revert_noise": "n_real_steps=4000 real_revert_tolerance=0.1 real_revert_noise=1.0",
     # The two HalfCheetah winners together (issue 12's protocol, step 2): ensemble_4000 (1,241.8 at 100k, 3 seeds) with
     # real_4000_revert's reverts (1,825.0): the members' recoveries from flips, and the real env's veto on a generation
