@@ -109,6 +109,11 @@ LEVERS: dict[str, str] = {
     # scores' difference. The four episodes of one HalfCheetah collection spread by a median 54-282 (sample std, the
     # three real_4000_revert seeds), so a score's standard error (a median 27-156) was of the tolerance's size (73-169)
     "real_4000_revert_noise": "n_real_steps=4000 real_revert_tolerance=0.1 real_revert_noise=1.0",
+    # real_4000 exploring with gSDE, a new noise matrix every 64 steps: the whole episodes of one Hopper-v5 collection
+    # at 4,000 real steps (real_4000_revert, seeds 0 and 1, ~30 a collection) return within a std of ~5 of each other
+    # (of ~380): every episode is the same hop and fall, and the model learns nothing past it. Noise that depends on
+    # the state and holds for 64 steps moves a whole hop, not a single step
+    "sde_4000": "n_real_steps=4000 use_sde=True sde_sample_freq=64",
     # The two HalfCheetah winners together (issue 12's protocol, step 2): ensemble_4000 (1,241.8 at 100k, 3 seeds) with
     # real_4000_revert's reverts (1,825.0): the members' recoveries from flips, and the real env's veto on a generation
     "ensemble_4000_revert": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 real_revert_tolerance=0.1",
