@@ -117,6 +117,11 @@ LEVERS: dict[str, str] = {
     # The two HalfCheetah winners together (issue 12's protocol, step 2): ensemble_4000 (1,241.8 at 100k, 3 seeds) with
     # real_4000_revert's reverts (1,825.0): the members' recoveries from flips, and the real env's veto on a generation
     "ensemble_4000_revert": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 real_revert_tolerance=0.1",
+    # ensemble_4000_revert returning the policy its last real collection scored (real_revert_last): seed 2's policy
+    # flipped (54% of its steps on its back) in the dream after its last real check, -110.7 at 50k, where the reference
+    # that check kept scores 1,351.0
+    "ensemble_4000_revert_last": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 "
+    "real_revert_tolerance=0.1 real_revert_last=True",
 }
 
 

@@ -3,7 +3,6 @@
 from collections import deque
 from typing import Any, ClassVar, TypeVar
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
 from sb3_contrib.trpo.policies import MlpPolicy
@@ -152,6 +151,9 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         iterations an epoch of the next generations by this factor (at least 1) and a pass divides them by it (at most
         ``n_policy``), so the dream moves the policy less far from a start the real env kept where the dream misled it
         (``real/policy_iterations``). 1: always ``n_policy``
+    :param real_revert_last: Not in the paper: with ``real_revert_tolerance``, ``learn`` returns once the budget's last
+        real collection has scored the policy (reverted if it dropped), not after a dream training no real step checked;
+        the next ``learn`` call trains on that collection first. False: the last collection trains the policy too
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -242,6 +244,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         real_revert_tolerance: float | None = None,
         real_revert_shrink: float = 1.0,
         real_revert_noise: float = 0.0,
+        real_revert_last: bool = False,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -268,21 +271,12 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
             sde_sample_freq=sde_sample_freq,
         )
         self.trpo_kwargs = dict(
-            n_steps=n_steps,
-            batch_size=batch_size,
-            gamma=gamma,
-            gae_lambda=gae_lambda,
-            cg_max_steps=cg_max_steps,
-            cg_damping=cg_damping,
-            line_search_shrinking_factor=line_search_shrinking_factor,
-            line_search_max_iter=line_search_max_iter,
-            n_critic_updates=n_critic_updates,
-            normalize_advantage=normalize_advantage,
-            target_kl=target_kl,
-            sub_sampling_factor=sub_sampling_factor,
-            use_sde=use_sde,
-            sde_sample_freq=sde_sample_freq,
-        )
+            n_steps=n_steps, batch_size=batch_size, gamma=gamma, gae_lambda=gae_lambda, cg_max_steps=cg_max_steps,
+            cg_damping=cg_damping, line_search_shrinking_factor=line_search_shrinking_factor,
+            line_search_max_iter=line_search_max_iter, n_critic_updates=n_critic_updates,
+            normalize_advantage=normalize_advantage, target_kl=target_kl, sub_sampling_factor=sub_sampling_factor,
+            use_sde=use_sde, sde_sample_freq=sde_sample_freq,
+        )  # fmt: skip
         self.n_real_steps, self.n_epochs, self.n_transition, self.n_policy = n_real_steps, n_epochs, n_transition, n_policy
         self.horizon, self.n_queue, self.sigma_min, self.sigma_max = horizon, n_queue, sigma_min, sigma_max
         self.delta, self.lambda_gp, self.ent_coef, self.eta, self.model_loss = delta, lambda_gp, ent_coef, eta, model_loss
@@ -308,12 +302,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.validation_ratio, self.validation_revert = validation_ratio, validation_revert
         self.keep_best_policy, self.validation_starts = keep_best_policy, validation_starts
         self.keep_generation_start, self.policy_reset_every = keep_generation_start, policy_reset_every
-        self.real_revert_tolerance, self.n_real_reverts = real_revert_tolerance, 0
-        self.real_revert_shrink, self.real_n_policy = real_revert_shrink, None  # None: n_policy
-        self.real_returns = np.empty(0)  # the whole episodes' returns of the last real collection
-        self.real_reference: dict[str, th.Tensor] | None = None  # real_revert_tolerance's reference policy, and its score
-        self.real_reference_return: float | None = None
-        self.real_revert_noise, self.real_reference_se = real_revert_noise, 0.0  # the reference score's standard error
+        self._init_real_revert(real_revert_tolerance, real_revert_shrink, real_revert_noise, real_revert_last)
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

@@ -23,6 +23,8 @@ class ModelImitationCallback(BaseCallback):
             a new pi_theta where policy_reset_every is due    (not in the paper: MIAgent's policy_reset_every)
             pi_theta back to the last policy not reverted     (not in the paper: MIAgent's real_revert_tolerance)
               where D_i's whole episodes score it lower
+            return if D_i is the budget's last collection     (not in the paper: MIAgent's real_revert_last; the
+                                                               next learn call goes on from the line below)
             fit the model's mean by the L2 term, n_l2_steps   (not in the paper: MIAgent's n_l2_steps)
             for N epochs:                                     (line 6)
                 n_transition model-imitation updates          (lines 7-9: Eq. (tloss) and Eq. (hinge-wgan-kai))
@@ -67,15 +69,11 @@ class ModelImitationCallback(BaseCallback):
                 if done:
                     self.continue_training = False
                     return
-                n_steps = min(agent.n_real_steps, self.total_timesteps - agent.num_timesteps)
-                if not collect_real(agent, self.user_callback, n_steps):  # line 4; False: a user callback stopped it
-                    agent.dump_logs()
-                    self.continue_training = False
+                if agent.real_check_pending:  # real_revert_last: the last learn call ended on this collection's check
+                    agent.real_check_pending = False
+                elif not self._collect(agent):
                     return
                 self.collected = True
-                agent.push_policy()  # line 5
-                agent.reset_policy()  # policy_reset_every (not in the paper): a new policy learns in this generation's dreams
-                agent.revert_on_real_drop()  # real_revert_tolerance (not in the paper): back to the last policy not reverted
                 agent.sync_policy_normalization()  # normalize_policy_obs: the pushed copy keeps the statistics it used
                 agent.fit_transition()
             agent.train_transition(agent.n_transition)  # lines 7-9
@@ -83,6 +81,25 @@ class ModelImitationCallback(BaseCallback):
             self.epoch += 1
         self.iteration += 1
         self.n_iterations += 1
+
+    def _collect(self, agent: "MIAgent") -> bool:
+        """
+        Algorithm 1, lines 4-5, and what MIAgent's options do to the policy once D_i is in.
+
+        :return: False if the learn call ends here (a user callback stopped it, or ``real_revert_last``'s check)
+        """
+        n_steps = min(agent.n_real_steps, self.total_timesteps - agent.num_timesteps)
+        collected = collect_real(agent, self.user_callback, n_steps)  # line 4; False: a user callback stopped it
+        if collected:
+            agent.push_policy()  # line 5
+            agent.reset_policy()  # policy_reset_every (not in the paper): a new policy learns in this generation's dreams
+            agent.revert_on_real_drop()  # real_revert_tolerance (not in the paper): back to the last policy not reverted
+            # real_revert_last (not in the paper): the budget's last collection only checks the policy; learn returns
+            agent.real_check_pending = agent.real_revert_last and agent.num_timesteps >= self.total_timesteps
+        if not collected or agent.real_check_pending:
+            agent.dump_logs()
+            self.continue_training = False
+        return self.continue_training
 
     def _on_step(self) -> bool:
         return self.continue_training

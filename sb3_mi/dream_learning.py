@@ -95,6 +95,8 @@ class MIDreamLearning(BaseAlgorithm):
     n_real_reverts: int
     policy_queue: deque[dict[str, th.Tensor]]
     real_revert_shrink: float
+    real_revert_last: bool
+    real_check_pending: bool
     n_policy: int
     real_n_policy: int | None
 
@@ -190,6 +192,15 @@ class MIDreamLearning(BaseAlgorithm):
             self._load_policy(fresh.state_dict())
             self.trpo.clip_std()
         return due
+
+    def _init_real_revert(self, tolerance: float | None, shrink: float, noise: float, last: bool) -> None:
+        """The settings of ``real_revert_tolerance`` and its options (MIAgent's parameters), and their state."""
+        self.real_revert_tolerance, self.real_revert_shrink, self.real_revert_noise = tolerance, shrink, noise
+        self.real_revert_last, self.real_check_pending = last, False  # True: learn ended on an untrained collection
+        self.real_returns = np.empty(0)  # the whole episodes' returns of the last real collection
+        self.real_reference = None  # the reference policy (its parameters), its score and standard error
+        self.real_reference_return = None
+        self.real_reference_se, self.n_real_reverts, self.real_n_policy = 0.0, 0, None  # real_n_policy None: n_policy
 
     def revert_on_real_drop(self) -> bool:
         """

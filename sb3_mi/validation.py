@@ -51,8 +51,8 @@ def validate_settings(agent: Any) -> None:
 def validate_revert_settings(agent: Any) -> None:
     """
     :param agent: An MIAgent whose constructor arguments are set
-    :raises ValueError: If ``real_revert_tolerance``, ``real_revert_shrink`` or ``real_revert_noise`` is invalid, or
-        set beside an option that also replaces the policy
+    :raises ValueError: If ``real_revert_tolerance``, ``real_revert_shrink``, ``real_revert_noise`` or
+        ``real_revert_last`` is invalid, or set beside an option that also replaces the policy
     """
     tolerance = agent.real_revert_tolerance
     if tolerance is not None and not tolerance >= 0:
@@ -66,6 +66,11 @@ def validate_revert_settings(agent: Any) -> None:
         raise ValueError(
             f"real_revert_noise must be >= 0 (0: off), and above 0 only with real_revert_tolerance set, got "
             f"{agent.real_revert_noise!r} with real_revert_tolerance={tolerance!r}"
+        )
+    if agent.real_revert_last and tolerance is None:
+        raise ValueError(
+            "real_revert_last ends learn on the check of real_revert_tolerance: set real_revert_tolerance (0.1, ...) or "
+            "real_revert_last=False"
         )
     if tolerance is not None and agent.policy_reset_every > 0:
         raise ValueError(

@@ -271,6 +271,35 @@ def test_real_revert_noise_lets_a_drop_within_the_scores_noise_pass(tiny):
         assert agent.logger.name_to_value["real/revert_bar"] == pytest.approx(-110.0 - noise * 23.094, abs=1e-3)
 
 
+def test_real_revert_last_returns_the_policy_the_last_collection_scored(tiny, tmp_path):
+    """Same seed, three generations: with real_revert_last, learn returns the policy the third collection scored (the
+    one it collected with, or the reference it reverted to), which is the reference the run without it keeps while its
+    dream trains the policy on; a loaded agent's next learn call trains on that collection first, then checks again."""
+    agents = {}
+    for last in (True, False):
+        agents[last] = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, real_revert_tolerance=0.1, real_revert_last=last, **tiny)
+        agents[last].learn(600)
+    checked, trained = agents[True], agents[False]
+    assert checked.generation == trained.generation == 3 and checked.real_check_pending and not trained.real_check_pending
+    assert checked.n_real_reverts == trained.n_real_reverts and checked.real_reference_return == trained.real_reference_return
+    assert trained.real_reference is not None
+    for name, value in checked.policy.state_dict().items():
+        assert th.equal(value, trained.real_reference[name]), name
+    one_generation = tiny["n_steps"] * tiny["n_dream_envs"] * tiny["n_policy"] * checked.n_epochs
+    stop = tiny["n_dream_envs"]  # the vector step of the rollout a learn call stops in
+    assert checked.trpo.num_timesteps == 2 * one_generation + stop
+    assert trained.trpo.num_timesteps == 3 * one_generation + stop
+    checked.save(tmp_path / "mi.zip")
+    checked.save_replay_buffer(tmp_path / "real.pkl")
+    loaded = MIAgent.load(tmp_path / "mi.zip", env=make_vec_env("Pendulum-v1", seed=1))
+    loaded.load_replay_buffer(tmp_path / "real.pkl")
+    assert loaded.real_check_pending
+    dream_steps = loaded.trpo.num_timesteps
+    loaded.learn(200, reset_num_timesteps=False)  # the third collection's generation, then the fourth's check
+    assert loaded.num_timesteps == 800 and loaded.generation == 4 and len(loaded.real_data) == 800
+    assert loaded.real_check_pending and loaded.trpo.num_timesteps == dream_steps + one_generation + stop
+
+
 def test_queueing_a_gsde_policy_keeps_its_noise_and_the_random_stream(tiny):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, use_sde=True, sde_sample_freq=4, **tiny)
     agent.policy.reset_noise()
