@@ -167,6 +167,17 @@ def welch_table(rows: list[Row], reference: str = "mi", minus_reference: bool = 
     return "\n\n".join(out)
 
 
+def seeds_label(by_budget: dict[int, dict[str, Any]]) -> str:
+    """
+    :param by_budget: One algorithm's statistics of ``aggregate``, by budget
+    :return: How many seeds a curve's points average: "3 seeds", or "3 seeds; 1 at 100,000" where a budget holds fewer
+    """
+    counts = {budget: len(stats["seeds"]) for budget, stats in sorted(by_budget.items())}
+    most = max(counts.values())
+    fewer = [f"{n} at {budget:,}" for budget, n in counts.items() if n < most]
+    return "; ".join([f"{most} seed{'s' * (most > 1)}", *fewer])
+
+
 def plot_curves(
     rows: list[Row], path: str | Path, title: str | None = None, log_x: bool = False, per_seed: bool = False
 ) -> Path:
@@ -192,8 +203,7 @@ def plot_curves(
         budgets = sorted(by_budget)
         x = np.array([by_budget[b]["real_steps"] for b in budgets])
         mean = np.array([by_budget[b]["mean"] for b in budgets])
-        n_seeds = max(len(by_budget[b]["seeds"]) for b in budgets)
-        label = f"{algo if len(envs) == 1 else f'{env}/{algo}'} ({n_seeds} seed{'s' * (n_seeds > 1)})"
+        label = f"{algo if len(envs) == 1 else f'{env}/{algo}'} ({seeds_label(by_budget)})"
         (line,) = ax.plot(x, mean, marker="o", label=label)
         low = [by_budget[b]["min"] for b in budgets]
         high = [by_budget[b]["max"] for b in budgets]

@@ -11,7 +11,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from report import plot_curves, summary_table, welch_table  # noqa: E402
+from report import aggregate, plot_curves, seeds_label, summary_table, welch_table  # noqa: E402
 from sample_efficiency import _lock, git_commit, parse_overrides, run_seed  # noqa: E402
 
 EVAL = ("--n-eval-episodes", "2")
@@ -124,6 +124,10 @@ def test_report_aggregates_over_seeds(tmp_path):
     table = summary_table(rows)
     assert "| mi | 1.0 ± 0.8 (3) | 2.0 ± 1.6 (3) |" in table and "| trpo | 11.0 ± 0.8 (3) |" in table
     assert plot_curves(rows, tmp_path / "p" / "curves.png", "t", log_x=True).stat().st_size > 10_000
+    # a curve's label says where a budget holds fewer seeds than the others (one seed taken further)
+    assert seeds_label(aggregate(rows)[("E-v0", "mi")]) == "3 seeds"
+    longer = [*rows, dict(rows[0], seed=0, budget=100_000, real_steps=100_000)]
+    assert seeds_label(aggregate(longer)[("E-v0", "mi")]) == "3 seeds; 1 at 100,000"
     # Welch's t-test of mi against trpo (equal variances and n: 4 dof): at 100, (0, 1, 2) against (10, 11, 12),
     # t = -10 / sqrt(1/3 + 1/3) = -12.25, p = 0.00026; at 200, (0, 2, 4) against (10, 12, 14), t = -6.12, p = 0.0036
     welch = welch_table(rows)
