@@ -153,8 +153,9 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         (``real/policy_iterations``). 1: always ``n_policy``
     :param real_revert_last: Not in the paper: with ``real_revert_tolerance``, ``learn`` returns once the budget's last
         real collection has scored the policy (reverted if it dropped), not after a dream training no real step checked;
-        the next ``learn`` call trains on that collection first (so a call of a single collection trains nothing).
-        False: the last collection trains the policy too
+        the next ``learn`` call trains on that collection first (so a call of a single collection trains nothing). A
+        last collection without a whole episode scores nothing: the policy returns unchecked. False: the last
+        collection trains the policy too
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
