@@ -20,14 +20,19 @@ from sb3_mi import MIAgent
 from sb3_mi.settings import evaluate, load_hyperparams
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def checkpoint_arguments(doc: str | None, argv: list[str] | None = None) -> argparse.Namespace:
+    """:return: The command line of a script that evaluates one checkpoint's policy two ways (``doc``: its help)"""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", type=Path, required=True, help="path of the checkpoint's .zip, without suffix")
     parser.add_argument("--env", required=True, help="gymnasium id of the run")
     parser.add_argument("--seed", type=int, default=0, help="the run's seed (the evaluation episodes use seed + 10,000)")
-    parser.add_argument("--n-eval-episodes", type=int, default=10, help="deterministic episodes per policy")
+    parser.add_argument("--n-eval-episodes", type=int, default=10, help="episodes per policy")
     parser.add_argument("--out", type=Path, default=None, help="JSON-lines file to append the row to")
-    args = parser.parse_args(argv)
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = checkpoint_arguments(__doc__, argv)
     th.set_num_threads(1)
     agent = MIAgent.load(f"{args.checkpoint}.zip", device="cpu")
     if agent.real_reference is None:

@@ -166,6 +166,7 @@ def evaluate(
     n_eval_episodes: int,
     seed: int,
     callback: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
+    deterministic: bool = True,
 ) -> tuple[float, float]:
     """
     :param model: The trained model
@@ -173,12 +174,15 @@ def evaluate(
     :param n_eval_episodes: Episodes to run
     :param seed: Seed of the evaluation episodes (the same episodes at every budget)
     :param callback: Called after each step with ``evaluate_policy``'s locals and globals (its ``info``, ``done``...)
-    :return: Mean and std of the deterministic episode return
+    :param deterministic: The policy's mean action (the benchmarks' measure); False: its exploring, sampled actions
+    :return: Mean and std of the episode return
     """
     if model.get_env() is not None:
         sync_envs_normalization(model.get_env(), eval_env)  # type: ignore[arg-type]
     eval_env.seed(seed)
-    mean, std = evaluate_policy(model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=True, callback=callback)
+    mean, std = evaluate_policy(
+        model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=deterministic, callback=callback
+    )
     return float(mean), float(std)  # type: ignore[arg-type]
 
 

@@ -419,3 +419,25 @@ def test_checkpoint_benchmarks_make_the_real_env_of_the_entry():
 
     # mi.yml's Ant-v5 entry observes 27 dims without the contact forces (gymnasium's default is 105); Hopper as made
     assert real_env("Ant-v5").observation_space.shape == (27,) and real_env("Hopper-v5").observation_space.shape == (11,)
+
+
+def test_stochastic_policy_samples_gsde_noise_as_the_real_collection_does(tmp_path):
+    tiny_checkpoint(tmp_path, use_sde=True, sde_sample_freq=4)
+    out = tmp_path / "stochastic.jsonl"
+    args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "InvertedPendulum-v5", "--n-eval-episodes", "2"]
+    stdout = run("stochastic_policy.py", *args, "--out", str(out), cwd=tmp_path)
+    row = json.loads(out.read_text())
+    assert row["real_steps"] == 200 and row["use_sde"] and "stochastic" in stdout
+    for name in ("deterministic", "stochastic"):  # InvertedPendulum-v5: 1 a step until the pole falls, 0 on the fall
+        assert row[name]["returns"] == [n - 1.0 for n in row[name]["lengths"]] and len(row[name]["lengths"]) == 2
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from stochastic_policy import episodes
+
+    from sb3_mi import MIAgent
+
+    agent, resets = MIAgent.load(tmp_path / "ckpt.zip"), []
+    reset_noise = agent.policy.reset_noise
+    agent.policy.reset_noise = lambda n_envs=1: (resets.append(n_envs), reset_noise(n_envs))  # type: ignore[method-assign]
+    _, lengths = episodes(agent, "InvertedPendulum-v5", 0, 2, deterministic=False)
+    # a matrix before the first step, at every 4th step of an episode and after each episode's end
+    assert len(resets) == 1 + sum(n // 4 for n in lengths) - sum(n % 4 == 0 for n in lengths) + len(lengths)
