@@ -114,6 +114,10 @@ LEVERS: dict[str, str] = {
     # (of ~380): every episode is the same hop and fall, and the model learns nothing past it. Noise that depends on
     # the state and holds for 64 steps moves a whole hop, not a single step
     "sde_4000": "n_real_steps=4000 use_sde=True sde_sample_freq=64",
+    # sde_4000 with real_4000_revert's reverts (the lever screen's twelfth part left it next): on HalfCheetah-v5 the
+    # reverts are the best lever at 100k (1,825.0, 3 seeds) and gSDE has not been tried; on Hopper-v5 sde_4000's seed 2
+    # fell from 1,334.1 at 50k to 1,048.4 at 100k, where a revert could hold the policy a collection scored higher
+    "sde_4000_revert": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_revert_tolerance=0.1",
     # The two HalfCheetah winners together (issue 12's protocol, step 2): ensemble_4000 (1,241.8 at 100k, 3 seeds) with
     # real_4000_revert's reverts (1,825.0): the members' recoveries from flips, and the real env's veto on a generation
     "ensemble_4000_revert": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 real_revert_tolerance=0.1",
