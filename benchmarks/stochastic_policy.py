@@ -1,15 +1,17 @@
 """
-A checkpoint's policy evaluated twice on the same real episodes (those of benchmarks/sample_efficiency.py, seed +
-10,000): its mean action (deterministic, what every table here reports) and its exploring, sampled actions, as the
-real collection draws them (with gSDE a new noise matrix at each episode's start and every ``sde_sample_freq``
-steps)::
+A checkpoint's policies evaluated on the same real episodes (those of benchmarks/sample_efficiency.py, seed +
+10,000), each twice: by its mean action (deterministic, what every table here reports) and by its exploring, sampled
+actions, as the real collection draws them (with gSDE a new noise matrix at each episode's start and every
+``sde_sample_freq`` steps). The policies: the agent's own at the end of the run (``final``) and those that
+collected the run's last real data (``collector_1``, the newest of the policy queue: the last generation's dream
+training started from it), and the collections before (``collector_2``... as far as the queue of ``n_queue`` goes)::
 
     python benchmarks/stochastic_policy.py --env Hopper-v5 --seed 2 --out stochastic_policy.jsonl \\
         --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/sde_4000/Hopper-v5_mi_2
 
 Why: with gSDE on Hopper-v5 (the lever screen's ``sde_4000``) the exploring collections of one run returned a mean of
-1,300-1,700 while its deterministic policy evaluated at 1,048. Which of the two hops further is what a user who
-deploys the policy wants to know, and whether the benchmarks' deterministic measure understates it.
+1,300-1,700 while its deterministic policy evaluated at 1,048. Which way of acting hops further, and whether the last
+dream training after the last collection lost ground, is what a user who deploys the policy wants to know.
 """
 
 from typing import Any
@@ -58,14 +60,22 @@ def main(argv: list[str] | None = None) -> None:
         env=args.env, seed=args.seed, checkpoint=str(args.checkpoint), real_steps=int(agent.num_timesteps)
     )
     row.update(use_sde=agent.use_sde, sde_sample_freq=agent.sde_sample_freq, n_eval_episodes=args.n_eval_episodes)
-    for name, deterministic in (("deterministic", True), ("stochastic", False)):
-        returns, lengths = episodes(agent, args.env, args.seed, args.n_eval_episodes, deterministic)
-        row[name] = dict(mean=float(np.mean(returns)), std=float(np.std(returns)), returns=returns, lengths=lengths)
-        print(
-            f"{args.env} seed {args.seed} at {row['real_steps']} real steps, {name}: {np.mean(returns):.1f} +- "
-            f"{np.std(returns):.1f} over {len(returns)} episodes, lengths {min(lengths)}-{max(lengths)} (median "
-            f"{np.median(lengths):.0f})"
-        )
+    final = {key: value.clone() for key, value in agent.policy.state_dict().items()}
+    # the queue's newest entry collected the last real data, the one before it the collection before that (n_queue)
+    collectors = [(f"collector_{age}", state) for age, state in enumerate(reversed(agent.policy_queue), start=1)]
+    for policy, state in [("final", final), *collectors]:
+        agent.policy.load_state_dict(state)
+        row[policy] = {}
+        for name, deterministic in (("deterministic", True), ("stochastic", False)):
+            returns, lengths = episodes(agent, args.env, args.seed, args.n_eval_episodes, deterministic)
+            row[policy][name] = dict(
+                mean=float(np.mean(returns)), std=float(np.std(returns)), returns=returns, lengths=lengths
+            )
+            print(
+                f"{args.env} seed {args.seed} at {row['real_steps']} real steps, {policy} policy, {name}: "
+                f"{np.mean(returns):.1f} +- {np.std(returns):.1f} over {len(returns)} episodes, lengths "
+                f"{min(lengths)}-{max(lengths)} (median {np.median(lengths):.0f})"
+            )
     if args.out is not None:
         append_row(args.out, row)
 

@@ -427,9 +427,12 @@ def test_stochastic_policy_samples_gsde_noise_as_the_real_collection_does(tmp_pa
     args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "InvertedPendulum-v5", "--n-eval-episodes", "2"]
     stdout = run("stochastic_policy.py", *args, "--out", str(out), cwd=tmp_path)
     row = json.loads(out.read_text())
-    assert row["real_steps"] == 200 and row["use_sde"] and "stochastic" in stdout
-    for name in ("deterministic", "stochastic"):  # InvertedPendulum-v5: 1 a step until the pole falls, 0 on the fall
-        assert row[name]["returns"] == [n - 1.0 for n in row[name]["lengths"]] and len(row[name]["lengths"]) == 2
+    assert row["real_steps"] == 200 and row["use_sde"] and "collector_1 policy, stochastic" in stdout
+    assert "collector_2" not in row  # one collection of 200 steps: one policy in the queue
+    for policy in ("final", "collector_1"):
+        for name in ("deterministic", "stochastic"):  # InvertedPendulum-v5: 1 a step until the pole falls, 0 on the fall
+            result = row[policy][name]
+            assert result["returns"] == [n - 1.0 for n in result["lengths"]] and len(result["lengths"]) == 2
     sys.path.insert(0, str(ROOT / "benchmarks"))
     from stochastic_policy import episodes
 
