@@ -118,6 +118,11 @@ LEVERS: dict[str, str] = {
     # reverts are the best lever at 100k (1,825.0, 3 seeds) and gSDE has not been tried; on Hopper-v5 sde_4000's seed 2
     # fell from 1,334.1 at 50k to 1,048.4 at 100k, where a revert could hold the policy a collection scored higher
     "sde_4000_revert": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_revert_tolerance=0.1",
+    # sde_4000_revert returning the policy its last real collection scored (real_revert_last): sde_4000's Hopper-v5 seed
+    # 4 evaluates at 977.8 at 100k where the policies that collected its last two collections evaluate at 2,278.4 and
+    # 1,930.3 (benchmarks/stochastic_policy.py, deterministic): the last generation's dream training lost the gait
+    "sde_4000_revert_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_revert_tolerance=0.1 "
+    "real_revert_last=True",
     # The two HalfCheetah winners together (issue 12's protocol, step 2): ensemble_4000 (1,241.8 at 100k, 3 seeds) with
     # real_4000_revert's reverts (1,825.0): the members' recoveries from flips, and the real env's veto on a generation
     "ensemble_4000_revert": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 real_revert_tolerance=0.1",
