@@ -20,13 +20,18 @@ import numpy as np
 import torch as th
 from reference_policy import checkpoint_arguments
 from report import append_row
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_mi import MIAgent
 from sb3_mi.settings import evaluate, load_hyperparams
 
 
-def episodes(agent: MIAgent, env_id: str, seed: int, n_episodes: int, deterministic: bool) -> tuple[list[float], list[int]]:
+def episodes(
+    agent: MIAgent, eval_env: VecEnv, seed: int, n_episodes: int, deterministic: bool
+) -> tuple[list[float], list[int]]:
     """
+    :param eval_env: An env of ``load_hyperparams(env_id, "mi").make_env(eval_env=True)`` (reseeded: the same episodes
+        at every call)
     :return: The returns and lengths of ``n_episodes`` real episodes of the agent's policy (its exploring actions drawn
         from torch's generator seeded by ``seed``, gSDE's matrices sampled as :func:`sb3_mi.real.collect_real` does)
     """
@@ -46,9 +51,7 @@ def episodes(agent: MIAgent, env_id: str, seed: int, n_episodes: int, determinis
     th.manual_seed(seed)
     if agent.use_sde:
         agent.policy.reset_noise(1)
-    eval_env = load_hyperparams(env_id, "mi").make_env(seed, eval_env=True)
     evaluate(agent, eval_env, n_episodes, seed + 10_000, callback=on_step, deterministic=deterministic)
-    eval_env.close()
     return returns, lengths
 
 
@@ -60,6 +63,7 @@ def main(argv: list[str] | None = None) -> None:
         env=args.env, seed=args.seed, checkpoint=str(args.checkpoint), real_steps=int(agent.num_timesteps)
     )
     row.update(use_sde=agent.use_sde, sde_sample_freq=agent.sde_sample_freq, n_eval_episodes=args.n_eval_episodes)
+    eval_env = load_hyperparams(args.env, "mi").make_env(args.seed, eval_env=True)
     final = {key: value.clone() for key, value in agent.policy.state_dict().items()}
     # the queue's newest entry collected the last real data, the one before it the collection before that (n_queue)
     collectors = [(f"collector_{age}", state) for age, state in enumerate(reversed(agent.policy_queue), start=1)]
@@ -67,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
         agent.policy.load_state_dict(state)
         row[policy] = {}
         for name, deterministic in (("deterministic", True), ("stochastic", False)):
-            returns, lengths = episodes(agent, args.env, args.seed, args.n_eval_episodes, deterministic)
+            returns, lengths = episodes(agent, eval_env, args.seed, args.n_eval_episodes, deterministic)
             row[policy][name] = dict(
                 mean=float(np.mean(returns)), std=float(np.std(returns)), returns=returns, lengths=lengths
             )
@@ -76,6 +80,7 @@ def main(argv: list[str] | None = None) -> None:
                 f"{np.mean(returns):.1f} +- {np.std(returns):.1f} over {len(returns)} episodes, lengths "
                 f"{min(lengths)}-{max(lengths)} (median {np.median(lengths):.0f})"
             )
+    eval_env.close()
     if args.out is not None:
         append_row(args.out, row)
 

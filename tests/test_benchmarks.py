@@ -437,10 +437,12 @@ def test_stochastic_policy_samples_gsde_noise_as_the_real_collection_does(tmp_pa
     from stochastic_policy import episodes
 
     from sb3_mi import MIAgent
+    from sb3_mi.settings import load_hyperparams
 
     agent, resets = MIAgent.load(tmp_path / "ckpt.zip"), []
     reset_noise = agent.policy.reset_noise
     agent.policy.reset_noise = lambda n_envs=1: (resets.append(n_envs), reset_noise(n_envs))  # type: ignore[method-assign]
-    _, lengths = episodes(agent, "InvertedPendulum-v5", 0, 2, deterministic=False)
+    eval_env = load_hyperparams("InvertedPendulum-v5", "mi").make_env(0, eval_env=True)
+    _, lengths = episodes(agent, eval_env, 0, 2, deterministic=False)
     # a matrix before the first step, at every 4th step of an episode and after each episode's end
     assert len(resets) == 1 + sum(n // 4 for n in lengths) - sum(n % 4 == 0 for n in lengths) + len(lengths)
