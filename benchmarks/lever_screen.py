@@ -123,6 +123,13 @@ LEVERS: dict[str, str] = {
     # 1,930.3 (benchmarks/stochastic_policy.py, deterministic): the last generation's dream training lost the gait
     "sde_4000_revert_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_revert_tolerance=0.1 "
     "real_revert_last=True",
+    # sde_4000_revert_last scoring each policy by a mean-action episode (real_score_episodes): on Hopper-v5 the exploring
+    # episodes scored seed 4's policy of 20k at 468 where its mean action scores 2,957.3, and the exploring score was
+    # always lower where the hopper hops far (2,278.4 against 1,236.0, benchmarks/stochastic_policy.py)
+    "sde_4000_score": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_revert_tolerance=0.1 real_revert_last=True "
+    "real_score_episodes=1",
+    # real_4000_revert scoring each policy by a mean-action episode, the return the benchmarks evaluate it by
+    "real_4000_score": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1",
     # The two HalfCheetah winners together (issue 12's protocol, step 2): ensemble_4000 (1,241.8 at 100k, 3 seeds) with
     # real_4000_revert's reverts (1,825.0): the members' recoveries from flips, and the real env's veto on a generation
     "ensemble_4000_revert": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 real_revert_tolerance=0.1",

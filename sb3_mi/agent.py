@@ -156,6 +156,10 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         the next ``learn`` call trains on that collection first (so a call of a single collection trains nothing). A
         last collection without a whole episode scores nothing: the policy returns unchecked. False: the last
         collection trains the policy too
+    :param real_score_episodes: Not in the paper: each env's first ``real_score_episodes`` episodes that begin in a real
+        collection act by the policy's mean action, the action it is evaluated by; ``real_revert_tolerance`` scores the
+        policy by their returns alone (``real/mean_action_return``), not by its exploring ones. Their steps teach the
+        model as the others do. 0: every episode explores
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -247,6 +251,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         real_revert_shrink: float = 1.0,
         real_revert_noise: float = 0.0,
         real_revert_last: bool = False,
+        real_score_episodes: int = 0,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -305,6 +310,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.keep_best_policy, self.validation_starts = keep_best_policy, validation_starts
         self.keep_generation_start, self.policy_reset_every = keep_generation_start, policy_reset_every
         self._init_real_revert(real_revert_tolerance, real_revert_shrink, real_revert_noise, real_revert_last)
+        self.real_score_episodes = real_score_episodes
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

@@ -96,6 +96,7 @@ class MIDreamLearning(BaseAlgorithm):
     policy_queue: deque[dict[str, th.Tensor]]
     real_revert_shrink: float
     real_revert_last: bool
+    real_score_episodes: int
     real_check_pending: bool
     n_policy: int
     real_n_policy: int | None

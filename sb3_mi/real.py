@@ -18,8 +18,11 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     """
     Act with the agent's current policy in the real env for ``n_steps`` steps (rounded up to a multiple of the number of
     envs), store D_i with the true last observations of finished episodes, keep the returns of the episodes that began
-    and ended in it (``real_returns``) and update the state normaliser. Like SB3's ``collect_rollouts``, it calls the
-    user's callbacks after every real vector step and counts ``num_timesteps``.
+    and ended in it (``real_returns``) and update the state normaliser. With ``real_score_episodes`` k > 0 (not in the
+    paper), each env's first k episodes that begin in the collection act by the policy's mean action (the deterministic
+    action the policy is evaluated by) and ``real_returns`` holds their returns alone; their steps are stored in D_i as
+    the others are. Like SB3's ``collect_rollouts``, it calls the user's callbacks after every real vector step and
+    counts ``num_timesteps``.
 
     :param agent: The MIAgent
     :param callback: The user's callbacks
@@ -31,6 +34,9 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     n_iters = -(-n_steps // n_envs)
     keys = ("obs", "actions", "rewards", "next", "terminated", "truncated", "episode_starts")
     record: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+    owed = np.full(n_envs, agent.real_score_episodes)  # real_score_episodes: the mean-action episodes each env still owes
+    acting = np.array(agent._last_episode_starts, dtype=bool) & (owed > 0)  # envs whose episode acts by the mean action
+    scored = []
     agent.policy.set_training_mode(False)
     callback.on_rollout_start()
     continue_training = True
@@ -39,7 +45,12 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
             agent.policy.reset_noise(n_envs)  # as SB3's collect_rollouts samples gSDE's exploration matrices
         try:
             with th.no_grad():
-                actions, _, _ = agent.policy(obs_as_tensor(agent._last_obs, agent.device))  # type: ignore[arg-type]
+                obs = obs_as_tensor(agent._last_obs, agent.device)  # type: ignore[arg-type]
+                actions, _, _ = agent.policy(obs)
+                if acting.any():
+                    mean = agent.policy.get_distribution(obs).get_actions(deterministic=True).reshape(actions.shape)
+                    mask = th.as_tensor(acting, device=actions.device)
+                    actions[mask] = mean[mask]
         except ValueError as error:  # torch's distributions refuse NaN parameters
             actions = th.full((n_envs, *agent.action_space.shape), float("nan"))
             if all(th.isfinite(param).all() for param in agent.policy.parameters()):
@@ -73,6 +84,9 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
         )
         for key, value in zip(record, values, strict=True):
             record[key].append(np.array(value, copy=True))
+        scored.append(acting)
+        owed -= dones & acting  # a mean-action episode ended: the env owes one fewer
+        acting = np.where(dones, owed > 0, acting)  # the next episode acts by the mean action while the env owes one
         callback.update_locals(locals())
         agent._update_info_buffer(infos, dones)
         agent._last_obs, agent._last_episode_starts = new_obs, dones  # type: ignore[assignment]
@@ -83,7 +97,12 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     data = {key: np.stack(values) for key, values in record.items()}
     chunk = agent.real_data.add(agent.generation, *data.values())
     ends = data["terminated"] | data["truncated"]
-    agent.real_returns = whole_episode_returns(data["rewards"], ends, data["episode_starts"])  # real_revert_tolerance
+    starts = data["episode_starts"]
+    if agent.real_score_episodes > 0:  # the mean-action episodes alone
+        ends, starts = ends & np.stack(scored), starts & np.stack(scored)
+    agent.real_returns = whole_episode_returns(data["rewards"], ends, starts)  # real_revert_tolerance's score
+    if agent.real_score_episodes > 0 and len(agent.real_returns) > 0:
+        agent.logger.record("real/mean_action_return", float(np.mean(agent.real_returns)))
     agent.transition.observe(chunk.obs, chunk.next_obs)
     agent.timings["real_collection"] += time.perf_counter() - start
     return continue_training

@@ -29,7 +29,7 @@ def validate_settings(agent: Any) -> None:
         )
     if not isinstance(agent.max_rollbacks, int) or agent.max_rollbacks < 1:
         raise ValueError(f"max_rollbacks must be an integer >= 1, got {agent.max_rollbacks!r}")
-    for name in ("n_l2_steps", "policy_reset_every"):  # 0: none, never
+    for name in ("n_l2_steps", "policy_reset_every", "real_score_episodes"):  # 0: none, never
         value = getattr(agent, name)
         if not isinstance(value, int) or value < 0:
             raise ValueError(f"{name} must be an integer >= 0, got {value!r}")

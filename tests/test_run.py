@@ -300,6 +300,37 @@ def test_real_revert_last_returns_the_policy_the_last_collection_scored(tiny, tm
     assert loaded.real_check_pending and loaded.trpo.num_timesteps == dream_steps + one_generation + stop
 
 
+def test_real_score_episodes_act_by_the_mean_action_and_alone_score_the_policy(tiny):
+    """InvertedPendulum-v5, 2 envs, real_score_episodes=1: in each collection, each env's first episode that begins in
+    it acts by the policy's mean action (the steps of an episode begun before it explore), the later ones explore, and
+    real_returns holds the returns of the mean-action episodes alone (the second collection begins mid-episode)."""
+    from sb3_mi.real import collect_real
+
+    env = make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0)
+    agent = MIAgent("MlpPolicy", env, seed=0, real_score_episodes=1, real_revert_tolerance=0.1, **tiny)
+    _, callback = agent._setup_learn(1000)
+    low, high = agent.action_space.low, agent.action_space.high
+    for collection in range(2):
+        collect_real(agent, callback, 120)
+        chunk, returns = agent.real_data.generations[-1], []
+        with th.no_grad():
+            mean = np.clip(agent.policy.predict(chunk.obs.numpy(), deterministic=True)[0], low, high)
+        for block in range(2):  # each env's 60 steps are contiguous
+            rows = slice(60 * block, 60 * (block + 1))
+            starts = np.flatnonzero(chunk.episode_starts[rows].numpy())
+            ends = np.flatnonzero((chunk.steps_to_end[rows] == 1).numpy())  # an end, or the chunk's last step
+            first, last = starts[0], ends[ends >= starts[0]][0]
+            assert (first == 0) == (collection == 0) and last < 59  # the second collection begins mid-episode
+            acts_by_mean = np.isclose(chunk.actions[rows].numpy(), mean[rows]).all(axis=1)
+            assert acts_by_mean[first : last + 1].all() and not acts_by_mean[:first].any()
+            assert not acts_by_mean[last + 1 :].any()  # the later episodes explore
+            returns.append(float(chunk.rewards[rows][first : last + 1].sum()))
+        np.testing.assert_allclose(agent.real_returns, returns)
+    assert agent.logger.name_to_value["real/mean_action_return"] == pytest.approx(np.mean(returns))
+    with pytest.raises(ValueError, match="real_score_episodes"):
+        MIAgent("MlpPolicy", "Pendulum-v1", real_score_episodes=-1)
+
+
 def test_queueing_a_gsde_policy_keeps_its_noise_and_the_random_stream(tiny):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, use_sde=True, sde_sample_freq=4, **tiny)
     agent.policy.reset_noise()
