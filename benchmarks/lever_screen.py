@@ -17,9 +17,12 @@ on the same seeds.
 """
 
 import argparse
+import os
 import shlex
 import subprocess
 import sys
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
@@ -215,6 +218,23 @@ def report(out_dir: Path, envs: list[str], levers: list[str], plot_dir: Path | N
         print()
 
 
+def exit_with_parent(parent: int, poll: float = 2.0) -> None:
+    """
+    A worker's initializer: a daemon thread ends the worker once its parent (the screen's command) is gone. Killing the
+    command does not stop the workers of its pool, which would go on with their runs and hold the cores.
+
+    :param parent: The pid of the screen's command
+    :param poll: Seconds between two looks at the worker's parent
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll)
+        os._exit(1)  # the parent is gone: end the run now (rows and checkpoints are written whole or not at all)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
 def main(argv: list[str] | None = None) -> None:
     formatter = type("Formatter", (argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter), {})
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=formatter)
@@ -237,7 +257,8 @@ def main(argv: list[str] | None = None) -> None:
         runs = [lever for lever in levers if not (args.no_entry and lever == "entry")]
         jobs = [(env, lever, seed) for seed in args.seeds for env in args.envs for lever in runs]
         gap_args = shlex.split(args.gap_args)
-        with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn")) as pool:
+        context, parent = get_context("spawn"), os.getpid()
+        with ProcessPoolExecutor(args.workers, mp_context=context, initializer=exit_with_parent, initargs=(parent,)) as pool:
             futures = {pool.submit(run_job, *job, args.budgets, args.out_dir, args.tiny, gap_args): job for job in jobs}
             for future in as_completed(futures):  # as each run ends, not in the order they were submitted
                 future.result()

@@ -177,6 +177,50 @@ def test_diagnose(tmp_path):
     assert png.stat().st_size > 1000
 
 
+def test_a_killed_lever_screen_leaves_no_worker_running(tmp_path):
+    """The screen's pool, with exit_with_parent as its initializer: a worker whose command is killed (SIGKILL, no
+    clean-up in the command) ends itself within a few polls instead of running on."""
+    import os
+    import signal
+    import time
+
+    command = f"""
+import os, sys, time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+sys.path.insert(0, {str(ROOT / "benchmarks")!r})
+from lever_screen import exit_with_parent
+def job(path):
+    open(path, "w").write(str(os.getpid()))
+    time.sleep(120)
+if __name__ == "__main__":
+    pool = ProcessPoolExecutor(1, mp_context=get_context("spawn"), initializer=exit_with_parent, initargs=(os.getpid(), 0.2))
+    pool.submit(job, {str(tmp_path / "worker")!r})
+    time.sleep(120)
+"""
+    script = tmp_path / "screen.py"
+    script.write_text(command)
+    parent = subprocess.Popen([sys.executable, str(script)], cwd=tmp_path)
+    try:
+        for _ in range(600):  # the worker has started its job
+            if (tmp_path / "worker").exists() and (tmp_path / "worker").read_text():
+                break
+            time.sleep(0.1)
+        worker = int((tmp_path / "worker").read_text())
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(timeout=10)
+        for _ in range(100):
+            try:
+                os.kill(worker, 0)
+            except ProcessLookupError:
+                return
+            time.sleep(0.1)
+        os.kill(worker, signal.SIGKILL)
+        pytest.fail("the worker went on running 10 s after its command was killed")
+    finally:
+        parent.kill()
+
+
 def test_lever_screen_runs_each_lever_beside_the_entry_once(tmp_path):
     args = ["--envs", "Pendulum-v1", "--levers", "l2_queue", "--seeds", "0", "--budgets", "200", "400", "--tiny"]
     args += ["--out-dir", str(tmp_path / "screen"), "--gap-args=--horizons 5 --n-starts 3"]
