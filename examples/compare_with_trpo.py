@@ -30,6 +30,8 @@ def learning_curve(algo: str, env_id: str, seed: int, budgets: list[int], n_eval
         model.learn(budget - model.num_timesteps, reset_num_timesteps=False)
         returns.append(evaluate(model, eval_env, n_eval_episodes, seed + 10_000)[0])
         print(f"{algo} seed {seed}: {returns[-1]:.1f} after {model.num_timesteps} real steps")
+    for env in (model.get_env(), eval_env):
+        env.close()
     return returns
 
 

@@ -81,6 +81,7 @@ def check_fns(n_steps: int = 200) -> float:
         batch = [th.as_tensor(x)[None] for x in (obs, action, next_obs)]
         gap = max(gap, abs(float(reward_fn(*batch)[0]) - reward), float(bool(termination_fn(*batch)[0]) != terminated))
         obs = env.reset()[0] if terminated or truncated else next_obs
+    env.close()
     return gap
 
 
@@ -105,6 +106,8 @@ def main() -> None:
     after = evaluate(agent, eval_env, args.n_eval_episodes, seed=args.seed + 10_000)
     print(f"{ENV_ID}: deterministic return {before[0]:.1f} ± {before[1]:.1f} before training, "
           f"{after[0]:.1f} ± {after[1]:.1f} after {agent.num_timesteps} real env steps ({wall:.1f} s)")  # fmt: skip
+    for env in (agent.get_env(), eval_env):
+        env.close()
 
 
 if __name__ == "__main__":

@@ -37,7 +37,10 @@ def main() -> None:
     agent.learn(total_timesteps=args.timesteps, progress_bar=True)
     wall = time.perf_counter() - start
 
-    mean, std = evaluate(agent, config.make_env(args.seed, eval_env=True), args.n_eval_episodes, seed=args.seed + 10_000)
+    eval_env = config.make_env(args.seed, eval_env=True)
+    mean, std = evaluate(agent, eval_env, args.n_eval_episodes, seed=args.seed + 10_000)
+    for env in (agent.get_env(), eval_env):
+        env.close()
     print(f"{args.env}: deterministic return {mean:.1f} ± {std:.1f} over {args.n_eval_episodes} episodes "
           f"after {agent.num_timesteps} real env steps")  # fmt: skip
     print(f"wall time: {wall:.1f} s for {agent.num_timesteps} real steps ({agent.generation} generations)")

@@ -35,7 +35,8 @@ def main() -> None:
     mi_config = load_hyperparams(args.env, "mi", TINY["mi"] if args.tiny else None)
     agent = MIAgent(env=mi_config.make_env(args.seed), seed=args.seed, **mi_config.kwargs)
     agent.learn(total_timesteps=args.timesteps, progress_bar=True)
-    mi_return = evaluate(agent, mi_config.make_env(args.seed, eval_env=True), args.n_eval_episodes, seed=args.seed + 10_000)
+    mi_eval_env = mi_config.make_env(args.seed, eval_env=True)
+    mi_return = evaluate(agent, mi_eval_env, args.n_eval_episodes, seed=args.seed + 10_000)
 
     # 2. Another algorithm, trained only in the learned model (its tuned settings; n_envs dream envs share the model)
     config = load_hyperparams(args.env, args.algo, TINY[args.algo] if args.tiny else None)
@@ -47,7 +48,10 @@ def main() -> None:
     dream_returns = [info["r"] for info in model.ep_info_buffer]
 
     # 3. Both policies in the real env
-    other_return = evaluate(model, config.make_env(args.seed, eval_env=True), args.n_eval_episodes, seed=args.seed + 10_000)
+    eval_env = config.make_env(args.seed, eval_env=True)
+    other_return = evaluate(model, eval_env, args.n_eval_episodes, seed=args.seed + 10_000)
+    for env in (agent.get_env(), mi_eval_env, dream_env, eval_env):
+        env.close()
     print(f"MI ({agent.num_timesteps} real steps), real-env return: {mi_return[0]:.1f} ± {mi_return[1]:.1f}")
     if dream_returns:
         print(f"{args.algo.upper()} in the dream: mean episode return {sum(dream_returns) / len(dream_returns):.1f} (dream)")
