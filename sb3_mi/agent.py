@@ -159,7 +159,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
     :param real_score_episodes: Not in the paper: each env's first ``real_score_episodes`` episodes that begin in a real
         collection act by the policy's mean action, the action it is evaluated by; ``real_revert_tolerance`` scores the
         policy by their returns alone (``real/mean_action_return``), not by its exploring ones. Their steps teach the
-        model as the others do. 0: every episode explores
+        model as the others do (and count in ``rollout/ep_rew_mean``). 0: every episode explores
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
