@@ -7,7 +7,8 @@ deterministic, on the evaluation episodes of benchmarks/sample_efficiency.py (se
         --checkpoint benchmarks/results/screen/HalfCheetah-v5/ckpt/real_4000_revert/HalfCheetah-v5_mi_0
 
 Does the loop end on a policy the real env would keep? The reference's score (``real/reference_return``) is the return
-of its exploring collection, a few episodes; this measures it as the benchmarks measure every policy.
+of its collection's exploring episodes (with ``real_score_episodes``, of its mean-action ones); this measures it as the
+benchmarks measure every policy.
 """
 
 import argparse
@@ -47,9 +48,10 @@ def main(argv: list[str] | None = None) -> None:
         final_mean=final[0], final_std=final[1], reference_mean=reference[0], reference_std=reference[1],
         reference_score=agent.real_reference_return, reverts=agent.n_real_reverts, n_eval_episodes=args.n_eval_episodes,
     )  # fmt: skip
+    how = "by its mean action" if getattr(agent, "real_score_episodes", 0) > 0 else "exploring"  # real_score_episodes
     print(
         f"{args.env} seed {args.seed} at {row['real_steps']} real steps: the agent's policy {final[0]:.1f} +- {final[1]:.1f}, "
-        f"its reference {reference[0]:.1f} +- {reference[1]:.1f} (scored {agent.real_reference_return:.1f} exploring; "
+        f"its reference {reference[0]:.1f} +- {reference[1]:.1f} (scored {agent.real_reference_return:.1f} {how}; "
         f"{agent.n_real_reverts} reverts)"
     )
     if args.out is not None:
