@@ -133,6 +133,10 @@ LEVERS: dict[str, str] = {
     "real_score_episodes=1",
     # real_4000_revert scoring each policy by a mean-action episode, the return the benchmarks evaluate it by
     "real_4000_score": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1",
+    # real_4000_score returning the policy its last real collection scored (real_revert_last): on HalfCheetah-v5 the
+    # last dream trainings of seeds 1 and 2 at 50k and of seed 0 at 100k made policies under their references (932.8,
+    # 1,582.2, 2,992.3 against 1,364.9, 3,309.1, 3,294.9: benchmarks/reference_policy.py)
+    "real_4000_score_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 real_revert_last=True",
     # The two HalfCheetah winners together (issue 12's protocol, step 2): ensemble_4000 (1,241.8 at 100k, 3 seeds) with
     # real_4000_revert's reverts (1,825.0): the members' recoveries from flips, and the real env's veto on a generation
     "ensemble_4000_revert": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 real_revert_tolerance=0.1",
