@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
         final_mean=final[0], final_std=final[1], reference_mean=reference[0], reference_std=reference[1],
         reference_score=agent.real_reference_return, reverts=agent.n_real_reverts, n_eval_episodes=args.n_eval_episodes,
     )  # fmt: skip
-    how = "by its mean action" if getattr(agent, "real_score_episodes", 0) > 0 else "exploring"  # real_score_episodes
+    how = "by its mean action" if agent.real_score_episodes > 0 else "exploring"
     print(
         f"{args.env} seed {args.seed} at {row['real_steps']} real steps: the agent's policy {final[0]:.1f} +- {final[1]:.1f}, "
         f"its reference {reference[0]:.1f} +- {reference[1]:.1f} (scored {agent.real_reference_return:.1f} {how}; "

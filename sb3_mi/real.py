@@ -44,13 +44,12 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
         if agent.use_sde and (step == 0 or (agent.sde_sample_freq > 0 and step % agent.sde_sample_freq == 0)):
             agent.policy.reset_noise(n_envs)  # as SB3's collect_rollouts samples gSDE's exploration matrices
         try:
-            with th.no_grad():
-                obs = obs_as_tensor(agent._last_obs, agent.device)  # type: ignore[arg-type]
-                actions, _, _ = agent.policy(obs)
-                if acting.any():
-                    mean = agent.policy.get_distribution(obs).get_actions(deterministic=True).reshape(actions.shape)
+            with th.no_grad():  # the policy's own actions (the draws of its forward pass, without the value net)
+                distribution = agent.policy.get_distribution(obs_as_tensor(agent._last_obs, agent.device))  # type: ignore[arg-type]
+                actions = distribution.get_actions().reshape((n_envs, *agent.action_space.shape))
+                if acting.any():  # real_score_episodes: these envs act by the mean action
                     mask = th.as_tensor(acting, device=actions.device)
-                    actions[mask] = mean[mask]
+                    actions[mask] = distribution.get_actions(deterministic=True).reshape(actions.shape)[mask]
         except ValueError as error:  # torch's distributions refuse NaN parameters
             actions = th.full((n_envs, *agent.action_space.shape), float("nan"))
             if all(th.isfinite(param).all() for param in agent.policy.parameters()):
@@ -99,7 +98,8 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     ends = data["terminated"] | data["truncated"]
     starts = data["episode_starts"]
     if agent.real_score_episodes > 0:  # the mean-action episodes alone
-        ends, starts = ends & np.stack(scored), starts & np.stack(scored)
+        scored_steps = np.stack(scored)
+        ends, starts = ends & scored_steps, starts & scored_steps
     agent.real_returns = whole_episode_returns(data["rewards"], ends, starts)  # real_revert_tolerance's score
     if agent.real_score_episodes > 0 and len(agent.real_returns) > 0:
         agent.logger.record("real/mean_action_return", float(np.mean(agent.real_returns)))
