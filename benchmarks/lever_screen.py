@@ -137,6 +137,11 @@ LEVERS: dict[str, str] = {
     # last dream trainings of seeds 1 and 2 at 50k and of seed 0 at 100k made policies under their references (932.8,
     # 1,582.2, 2,992.3 against 1,364.9, 3,309.1, 3,294.9: benchmarks/reference_policy.py)
     "real_4000_score_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 real_revert_last=True",
+    # real_4000_score_last whose reverts begin once a policy has scored above the first, untrained one
+    # (real_revert_after_gain): HalfCheetah-v5 seeds 1 and 3 stood still 20k real steps, the first policy standing
+    # (a score of ~0) and every dream-trained successor scoring below it and reverted to it, five generations in a row
+    "real_4000_score_gain_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 real_revert_last=True "
+    "real_revert_after_gain=True",
     # real_4000_score_last with two mean-action episodes a collection: one 1,000-step episode decides each revert, and on
     # HalfCheetah-v5 seed 0's reference scored 1,234 by one episode and evaluates at 961.5 +- 473.7 over 10 (100k)
     "real_4000_score2_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=2 real_revert_last=True",

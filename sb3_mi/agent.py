@@ -156,6 +156,11 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         the next ``learn`` call trains on that collection first (so a call of a single collection trains nothing). A
         last collection without a whole episode scores nothing: the policy returns unchecked. False: the last
         collection trains the policy too
+    :param real_revert_after_gain: Not in the paper: with ``real_revert_tolerance``, no policy is reverted (each
+        becomes the reference) until one has scored above the first scored policy, the untrained one: the bar guards a
+        gain, not the start. On HalfCheetah-v5 the untrained policy's mean action stands still (a score of about 0),
+        and while the model is young its dream-trained successors score below it and were reverted for up to five
+        generations in a row (``real/revert_armed``). False: the first score sets the bar
     :param real_score_episodes: Not in the paper: each env's first ``real_score_episodes`` episodes that begin in a real
         collection act by the policy's mean action, the action it is evaluated by; ``real_revert_tolerance`` scores the
         policy by their returns alone (``real/mean_action_return``), not by its exploring ones. Their steps teach the
@@ -251,6 +256,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         real_revert_shrink: float = 1.0,
         real_revert_noise: float = 0.0,
         real_revert_last: bool = False,
+        real_revert_after_gain: bool = False,
         real_score_episodes: int = 0,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
@@ -309,7 +315,9 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         self.validation_ratio, self.validation_revert = validation_ratio, validation_revert
         self.keep_best_policy, self.validation_starts = keep_best_policy, validation_starts
         self.keep_generation_start, self.policy_reset_every = keep_generation_start, policy_reset_every
-        self._init_real_revert(real_revert_tolerance, real_revert_shrink, real_revert_noise, real_revert_last)
+        self._init_real_revert(
+            real_revert_tolerance, real_revert_shrink, real_revert_noise, real_revert_last, real_revert_after_gain
+        )
         self.real_score_episodes = real_score_episodes
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)

@@ -96,6 +96,7 @@ class MIDreamLearning(BaseAlgorithm):
     policy_queue: deque[dict[str, th.Tensor]]
     real_revert_shrink: float
     real_revert_last: bool
+    real_revert_after_gain: bool
     real_score_episodes: int
     real_check_pending: bool
     n_policy: int
@@ -194,10 +195,12 @@ class MIDreamLearning(BaseAlgorithm):
             self.trpo.clip_std()
         return due
 
-    def _init_real_revert(self, tolerance: float | None, shrink: float, noise: float, last: bool) -> None:
+    def _init_real_revert(self, tolerance: float | None, shrink: float, noise: float, last: bool, after_gain: bool) -> None:
         """The settings of ``real_revert_tolerance`` and its options (MIAgent's parameters), and their state."""
         self.real_revert_tolerance, self.real_revert_shrink, self.real_revert_noise = tolerance, shrink, noise
         self.real_revert_last, self.real_check_pending = last, False  # True: learn ended on an untrained collection
+        self.real_revert_after_gain = after_gain
+        self.real_first_return, self.real_gained = None, False  # real_revert_after_gain: the first score, beaten yet
         self.real_returns = np.empty(0)  # the whole episodes' returns of the last real collection
         self.real_reference = None  # the reference policy (its parameters), its score and standard error
         self.real_reference_return = None
@@ -212,7 +215,8 @@ class MIDreamLearning(BaseAlgorithm):
         net included, the optimiser's state cleared) before it trains in the generation's dreams; otherwise it becomes
         the reference. With ``real_revert_shrink`` < 1 the generation's TRPO iterations an epoch
         (``policy_iterations``) are multiplied by it after a revert and divided by it after a pass (at least 1, at most
-        ``n_policy``). A collection without a whole episode is not scored. Called once the
+        ``n_policy``). With ``real_revert_after_gain`` no policy is reverted (each becomes the reference) until one has
+        scored above the first scored policy. A collection without a whole episode is not scored. Called once the
         generation's real data are collected and its policy queued (the queue keeps the policy that collected them).
 
         :return: Whether the policy was reverted
@@ -221,8 +225,12 @@ class MIDreamLearning(BaseAlgorithm):
             return False
         score, se = float(np.mean(self.real_returns)), standard_error(self.real_returns)
         reference = self.real_reference_return
+        if self.real_first_return is None:
+            self.real_first_return = score
+        self.real_gained = self.real_gained or score > self.real_first_return
+        armed = self.real_gained or not self.real_revert_after_gain  # real_revert_after_gain: reverts guard a gain
         bar = None
-        if reference is not None:
+        if reference is not None and armed:
             bar = revert_bar(reference, self.real_reference_se, se, self.real_revert_tolerance, self.real_revert_noise)
             self.logger.record("real/revert_bar", bar)
         reverted = bar is not None and score < bar
@@ -241,6 +249,8 @@ class MIDreamLearning(BaseAlgorithm):
         self.logger.record("real/generation_return", score)
         self.logger.record("real/reference_return", reference)
         self.logger.record("real/reverts", self.n_real_reverts)
+        if self.real_revert_after_gain:
+            self.logger.record("real/revert_armed", int(armed))
         return reverted
 
     @property

@@ -52,7 +52,7 @@ def validate_revert_settings(agent: Any) -> None:
     """
     :param agent: An MIAgent whose constructor arguments are set
     :raises ValueError: If ``real_revert_tolerance``, ``real_revert_shrink``, ``real_revert_noise`` or
-        ``real_revert_last`` is invalid, or set beside an option that also replaces the policy
+        ``real_revert_last`` or ``real_revert_after_gain`` is invalid, or set beside an option that also replaces the policy
     """
     tolerance = agent.real_revert_tolerance
     if tolerance is not None and not tolerance >= 0:
@@ -71,6 +71,11 @@ def validate_revert_settings(agent: Any) -> None:
         raise ValueError(
             "real_revert_last ends learn on the check of real_revert_tolerance: set real_revert_tolerance (0.1, ...) or "
             "real_revert_last=False"
+        )
+    if agent.real_revert_after_gain and tolerance is None:
+        raise ValueError(
+            "real_revert_after_gain delays the reverts of real_revert_tolerance: set real_revert_tolerance (0.1, ...) or "
+            "real_revert_after_gain=False"
         )
     if tolerance is not None and agent.policy_reset_every > 0:
         raise ValueError(

@@ -271,6 +271,29 @@ def test_real_revert_noise_lets_a_drop_within_the_scores_noise_pass(tiny):
         assert agent.logger.name_to_value["real/revert_bar"] == pytest.approx(-110.0 - noise * 23.094, abs=1e-3)
 
 
+def test_real_revert_after_gain_reverts_nothing_before_a_policy_beats_the_first(tiny):
+    """Scores 0 (the first policy), -54, -430, 207, -75, 710. Without real_revert_after_gain the first score sets the
+    bar: -54 and -430 go back to the first policy, then -75 to the 207 one. With it, -54 and -430 become the reference
+    (no policy has beaten the first yet), 207 beats it and arms the bar, and -75 alone goes back."""
+    from stable_baselines3.common.logger import configure
+
+    for after_gain, expected in ((False, [False, True, True, False, True, False]), (True, [False] * 4 + [True, False])):
+        agent = MIAgent("MlpPolicy", "Pendulum-v1", real_revert_tolerance=0.1, real_revert_after_gain=after_gain, **tiny)
+        agent.set_logger(configure(None, []))
+        reverts, armed, references = [], [], []
+        for score in (0.0, -54.0, -430.0, 207.0, -75.0, 710.0):
+            agent.policy_queue.append({k: v.clone() for k, v in agent.policy.state_dict().items()})
+            agent.real_returns = np.array([score])
+            reverts.append(agent.revert_on_real_drop())
+            armed.append(agent.logger.name_to_value.get("real/revert_armed"))
+            references.append(agent.real_reference_return)
+        assert reverts == expected and agent.n_real_reverts == sum(expected) and agent.real_reference_return == 710.0
+        if after_gain:
+            assert armed == [0, 0, 0, 1, 1, 1] and references == [0.0, -54.0, -430.0, 207.0, 207.0, 710.0]
+        else:
+            assert armed == [None] * 6 and references == [0.0, 0.0, 0.0, 207.0, 207.0, 710.0]
+
+
 def test_real_revert_last_returns_the_policy_the_last_collection_scored(tiny, tmp_path):
     """Same seed, three generations: with real_revert_last, learn returns the policy the third collection scored (the
     one it collected with, or the reference it reverted to), which is the reference the run without it keeps while its

@@ -56,6 +56,7 @@ def test_vec_normalize_obs_is_refused():
         (dict(real_revert_tolerance=0.1, real_revert_noise=-1.0), "real_revert_noise must be >= 0"),
         (dict(real_revert_noise=1.0), "only with real_revert_tolerance"),
         (dict(real_revert_last=True), "set real_revert_tolerance"),
+        (dict(real_revert_after_gain=True), "set real_revert_tolerance"),
     ],
 )
 def test_inconsistent_settings_are_refused(kwargs, match):
