@@ -2,7 +2,9 @@
 The real return of every generation's policy, read from the real data of checkpoints: the policy that collected
 generation i is the one MI trained on generations up to i - 1, so these returns are a learning curve at the grain of a
 generation (the exploring policy, a few episodes each), where the evaluations of benchmarks/sample_efficiency.py are
-a handful of points. A seed that falls back and recovers between two budgets shows here::
+a handful of points. With ``--first-episodes k`` each generation's mean is over its first k whole episodes alone: in a
+run of one env with ``real_score_episodes=k``, the mean-action episodes the reverts score the policy by. A seed
+that falls back and recovers between two budgets shows here::
 
     python benchmarks/generation_returns.py --env Pendulum-v1 \\
         --checkpoints benchmarks/results/ckpt/Pendulum-v1_mi_0 benchmarks/results/ckpt/Pendulum-v1_mi_1 --plot curves.png
@@ -46,8 +48,8 @@ def generation_returns(data: RealTransitions, max_episode_steps: int | None) -> 
     return out
 
 
-def plot(curves: dict[str, tuple[list[int], list[float]]], env_id: str, path: Path) -> None:
-    """Write one line per checkpoint, the mean real return of each generation against the real steps at its end."""
+def plot(curves: dict[str, tuple[list[int], list[float]]], env_id: str, path: Path, how: str = "its whole episodes") -> None:
+    """Write one line per checkpoint, the mean real return of each generation (``how``) against the real steps at its end."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -58,7 +60,7 @@ def plot(curves: dict[str, tuple[list[int], list[float]]], env_id: str, path: Pa
         ax.plot(steps, means, marker=".", lw=1, label=name)
     ax.set_xlabel("real env steps at the end of the generation")
     ax.set_ylabel("mean return of the generation's episodes")
-    ax.set_title(f"{env_id}: the real return of each generation's (exploring) policy")
+    ax.set_title(f"{env_id}: the real return of each generation's policy ({how})")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
@@ -74,6 +76,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoints", nargs="+", type=Path, required=True, help="paths of .real.pkl, without suffix")
     parser.add_argument("--out", type=Path, default=None, help="JSON-lines file to append a row per checkpoint to")
     parser.add_argument("--plot", type=Path, default=None, help="PNG of the curves")
+    parser.add_argument(
+        "--first-episodes", type=int, default=None, help="mean of each generation's first k whole episodes (None: all)"
+    )
     args = parser.parse_args(argv)
     max_steps = gym.spec(args.env).max_episode_steps
     curves = {}
@@ -81,14 +86,15 @@ def main(argv: list[str] | None = None) -> None:
         data = load_from_pkl(ckpt.with_suffix(".real.pkl"))
         returns = generation_returns(data, max_steps)
         steps = np.cumsum([len(chunk) for chunk in data.generations]).tolist()
-        kept = [(s, float(np.mean(r))) for s, r in zip(steps, returns, strict=True) if r]
+        kept = [(s, float(np.mean(r[: args.first_episodes]))) for s, r in zip(steps, returns, strict=True) if r]
         name = f"{ckpt.parent.name}/{ckpt.name}"  # the folder tells the variants of one run name apart
         curves[name] = ([s for s, _ in kept], [m for _, m in kept])
         print(f"{name}: " + " ".join(f"{m:.0f}" for _, m in kept))
         if args.out is not None:
             append_row(args.out, {"env": args.env, "checkpoint": str(ckpt), "real_steps": steps, "returns": returns})
     if args.plot is not None:
-        plot(curves, args.env, args.plot)
+        how = "its whole episodes" if args.first_episodes is None else f"its first {args.first_episodes} whole episode(s)"
+        plot(curves, args.env, args.plot, how)
 
 
 if __name__ == "__main__":
