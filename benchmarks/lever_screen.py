@@ -142,6 +142,12 @@ LEVERS: dict[str, str] = {
     # (a score of ~0) and every dream-trained successor scoring below it and reverted to it, five generations in a row
     "real_4000_score_gain_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 real_revert_last=True "
     "real_revert_after_gain=True",
+    # real_4000_score_gain_last with real_revert_shrink 0.5: its HalfCheetah-v5 seed 1 kept its 20k reference (1,003)
+    # through ten reverts in a row, each generation's full dream training from it scoring -471 to 872; halving the TRPO
+    # iterations after each revert (doubling them after a pass) makes the step from a reference the dream keeps
+    # breaking small, where the exploring score of real_4000_revert_shrink (one seed) was too noisy to steer it
+    "real_4000_score_gain_shrink_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 "
+    "real_revert_last=True real_revert_after_gain=True real_revert_shrink=0.5",
     # real_4000_score_last with two mean-action episodes a collection: one 1,000-step episode decides each revert, and on
     # HalfCheetah-v5 seed 0's reference scored 1,234 by one episode and evaluates at 961.5 +- 473.7 over 10 (100k)
     "real_4000_score2_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=2 real_revert_last=True",
