@@ -10,7 +10,8 @@ that falls back and recovers between two budgets shows here::
         --checkpoints benchmarks/results/ckpt/Pendulum-v1_mi_0 benchmarks/results/ckpt/Pendulum-v1_mi_1 --plot curves.png
 
 ``--checkpoints`` are paths without suffix of the ``.real.pkl`` files benchmarks/sample_efficiency.py writes beside
-its checkpoints. An episode counts for the generation it began in if it ended there, by a termination or at the
+its checkpoints; with ``--rows`` they are read from the rows an earlier ``--out`` wrote (the checkpoints need not be on
+disk any more). An episode counts for the generation it began in if it ended there, by a termination or at the
 env's time limit; episodes cut by the end of a generation are left out.
 """
 
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from report import append_row
+from report import append_row, load_rows
 from stable_baselines3.common.save_util import load_from_pkl
 
 from sb3_mi.data import RealTransitions
@@ -76,24 +77,32 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--checkpoints", nargs="+", type=Path, required=True, help="paths of .real.pkl, without suffix")
     parser.add_argument("--out", type=Path, default=None, help="JSON-lines file to append a row per checkpoint to")
     parser.add_argument("--plot", type=Path, default=None, help="PNG of the curves")
+    parser.add_argument("--rows", type=Path, default=None, help="JSON-lines file of --out rows to read the checkpoints from")
     parser.add_argument(
         "--first-episodes", type=int, default=None, help="mean of each generation's first k whole episodes (None: all)"
     )
     args = parser.parse_args(argv)
     max_steps = gym.spec(args.env).max_episode_steps
+    stored = {(row["env"], row["checkpoint"]): row for row in load_rows(args.rows)} if args.rows is not None else {}
     curves = {}
     for ckpt in args.checkpoints:
-        data = load_from_pkl(ckpt.with_suffix(".real.pkl"))
-        returns = generation_returns(data, max_steps)
-        steps = np.cumsum([len(chunk) for chunk in data.generations]).tolist()
+        if args.rows is not None:  # the last row of each checkpoint
+            if (args.env, str(ckpt)) not in stored:
+                raise SystemExit(f"{args.rows} holds no row of {args.env} for the checkpoint {ckpt}")
+            steps, returns = stored[args.env, str(ckpt)]["real_steps"], stored[args.env, str(ckpt)]["returns"]
+        else:
+            data = load_from_pkl(ckpt.with_suffix(".real.pkl"))
+            returns = generation_returns(data, max_steps)
+            steps = np.cumsum([len(chunk) for chunk in data.generations]).tolist()
         kept = [(s, float(np.mean(r[: args.first_episodes]))) for s, r in zip(steps, returns, strict=True) if r]
         name = f"{ckpt.parent.name}/{ckpt.name}"  # the folder tells the variants of one run name apart
         curves[name] = ([s for s, _ in kept], [m for _, m in kept])
         print(f"{name}: " + " ".join(f"{m:.0f}" for _, m in kept))
-        if args.out is not None:
+        if args.out is not None and args.rows is None:
             append_row(args.out, {"env": args.env, "checkpoint": str(ckpt), "real_steps": steps, "returns": returns})
     if args.plot is not None:
-        how = "its whole episodes" if args.first_episodes is None else f"its first {args.first_episodes} whole episode(s)"
+        k = args.first_episodes
+        how = "its whole episodes" if k is None else "its first whole episode" if k == 1 else f"its first {k} whole episodes"
         plot(curves, args.env, args.plot, how)
 
 

@@ -283,6 +283,27 @@ def test_generation_returns_count_the_episodes_that_began_and_ended_in_a_generat
     assert generation_returns(data, max_episode_steps=None) == [[], [30.0]]
 
 
+def test_generation_returns_replot_stored_rows_by_their_first_episodes(tmp_path, capsys):
+    """--rows reads a checkpoint's returns from an earlier --out row; --first-episodes 1 averages each generation's
+    first whole episode alone (a generation without one is left out)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from generation_returns import main
+    from report import append_row
+
+    rows = tmp_path / "rows.jsonl"
+    append_row(
+        rows,
+        {"env": "Pendulum-v1", "checkpoint": "ckpt/a", "real_steps": [200, 400, 600], "returns": [[-5.0, -1.0], [], [-2.0]]},
+    )
+    stored = ["--env", "Pendulum-v1", "--rows", str(rows), "--checkpoints"]
+    main([*stored, "ckpt/a", "--first-episodes", "1", "--plot", str(tmp_path / "p.png")])
+    assert "ckpt/a: -5 -2" in capsys.readouterr().out and (tmp_path / "p.png").is_file()
+    main([*stored, "ckpt/a"])
+    assert "ckpt/a: -3 -2" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="no row of Pendulum-v1"):
+        main([*stored, "ckpt/b"])
+
+
 def test_generation_returns_of_a_checkpoint(tmp_path):
     tiny_checkpoint(tmp_path, "Pendulum-v1")
     out, png = tmp_path / "returns.jsonl", tmp_path / "returns.png"
