@@ -97,6 +97,8 @@ class MIDreamLearning(BaseAlgorithm):
     real_revert_shrink: float
     real_revert_last: bool
     real_revert_after_gain: bool
+    real_first_return: float | None
+    real_gained: bool
     real_score_episodes: int
     real_check_pending: bool
     n_policy: int
@@ -225,9 +227,8 @@ class MIDreamLearning(BaseAlgorithm):
             return False
         score, se = float(np.mean(self.real_returns)), standard_error(self.real_returns)
         reference = self.real_reference_return
-        if self.real_first_return is None:
-            self.real_first_return = score
-        self.real_gained = self.real_gained or score > self.real_first_return
+        first = self.real_first_return = score if self.real_first_return is None else self.real_first_return
+        self.real_gained = self.real_gained or score > first
         armed = self.real_gained or not self.real_revert_after_gain  # real_revert_after_gain: reverts guard a gain
         bar = None
         if reference is not None and armed:
