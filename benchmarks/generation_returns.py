@@ -82,6 +82,10 @@ def main(argv: list[str] | None = None) -> None:
         "--first-episodes", type=int, default=None, help="mean of each generation's first k whole episodes (None: all)"
     )
     args = parser.parse_args(argv)
+    if args.first_episodes is not None and args.first_episodes < 1:
+        parser.error(f"--first-episodes must be at least 1, got {args.first_episodes}")
+    if args.rows is not None and args.out is not None:
+        parser.error("--out stores the returns read from checkpoints; with --rows they are already stored: drop --out")
     max_steps = gym.spec(args.env).max_episode_steps
     stored = {(row["env"], row["checkpoint"]): row for row in load_rows(args.rows)} if args.rows is not None else {}
     curves = {}
@@ -89,7 +93,8 @@ def main(argv: list[str] | None = None) -> None:
         if args.rows is not None:  # the last row of each checkpoint
             if (args.env, str(ckpt)) not in stored:
                 raise SystemExit(f"{args.rows} holds no row of {args.env} for the checkpoint {ckpt}")
-            steps, returns = stored[args.env, str(ckpt)]["real_steps"], stored[args.env, str(ckpt)]["returns"]
+            row = stored[args.env, str(ckpt)]
+            steps, returns = row["real_steps"], row["returns"]
         else:
             data = load_from_pkl(ckpt.with_suffix(".real.pkl"))
             returns = generation_returns(data, max_steps)
@@ -98,7 +103,7 @@ def main(argv: list[str] | None = None) -> None:
         name = f"{ckpt.parent.name}/{ckpt.name}"  # the folder tells the variants of one run name apart
         curves[name] = ([s for s, _ in kept], [m for _, m in kept])
         print(f"{name}: " + " ".join(f"{m:.0f}" for _, m in kept))
-        if args.out is not None and args.rows is None:
+        if args.out is not None:
             append_row(args.out, {"env": args.env, "checkpoint": str(ckpt), "real_steps": steps, "returns": returns})
     if args.plot is not None:
         k = args.first_episodes

@@ -67,16 +67,10 @@ def validate_revert_settings(agent: Any) -> None:
             f"real_revert_noise must be >= 0 (0: off), and above 0 only with real_revert_tolerance set, got "
             f"{agent.real_revert_noise!r} with real_revert_tolerance={tolerance!r}"
         )
-    if agent.real_revert_last and tolerance is None:
-        raise ValueError(
-            "real_revert_last ends learn on the check of real_revert_tolerance: set real_revert_tolerance (0.1, ...) or "
-            "real_revert_last=False"
-        )
-    if agent.real_revert_after_gain and tolerance is None:
-        raise ValueError(
-            "real_revert_after_gain delays the reverts of real_revert_tolerance: set real_revert_tolerance (0.1, ...) or "
-            "real_revert_after_gain=False"
-        )
+    needs_tolerance = {"real_revert_last": "ends learn on the check of", "real_revert_after_gain": "delays the reverts of"}
+    for name, what in needs_tolerance.items():
+        if getattr(agent, name) and tolerance is None:
+            raise ValueError(f"{name} {what} real_revert_tolerance: set real_revert_tolerance (0.1, ...) or {name}=False")
     if tolerance is not None and agent.policy_reset_every > 0:
         raise ValueError(
             "real_revert_tolerance and policy_reset_every both replace the policy once a generation's data are "

@@ -302,6 +302,9 @@ def test_generation_returns_replot_stored_rows_by_their_first_episodes(tmp_path,
     assert "ckpt/a: -3 -2" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="no row of Pendulum-v1"):
         main([*stored, "ckpt/b"])
+    for extra in (["--first-episodes", "0"], ["--out", str(rows)]):  # argparse's error: exit status 2
+        with pytest.raises(SystemExit, match="2"):
+            main([*stored, "ckpt/a", *extra])
 
 
 def test_generation_returns_of_a_checkpoint(tmp_path):
