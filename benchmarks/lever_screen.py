@@ -159,6 +159,11 @@ LEVERS: dict[str, str] = {
     # that check kept scores 1,351.0
     "ensemble_4000_revert_last": "n_models=5 model_batch_size=13 dream_member=random n_real_steps=4000 "
     "real_revert_tolerance=0.1 real_revert_last=True",
+    # The real env chooses how far to follow each dream training (real_candidates): the policy a training began from,
+    # the one at its middle and the one it ends on, each scored by one mean-action episode of the next collection. Where
+    # real_4000_score_last's bar stuck at a reference the full training broke many times (HalfCheetah-v5 seed 1, 24k-62k)
+    # a shorter step can pass, and the reference is scored again each generation, not held at a score read once
+    "real_4000_cand2_last": "n_real_steps=4000 real_candidates=2 real_revert_last=True",
 }
 
 

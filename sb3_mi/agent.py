@@ -12,6 +12,7 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_mi.callback import ModelImitationCallback
+from sb3_mi.candidates import MICandidates
 from sb3_mi.data import RealTransitions
 from sb3_mi.dream_learning import MIDreamLearning
 from sb3_mi.dynamics import Critic, GaussianTransition
@@ -25,7 +26,7 @@ from sb3_mi.validation import check_env_fns, env_id_of, validate_settings, valid
 SelfMIAgent = TypeVar("SelfMIAgent", bound="MIAgent")
 
 
-class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
+class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, BaseAlgorithm):
     """
     Model Imitation for model-based RL (Wu, Fan, Ramadge, Su): a Gaussian transition model learned by matching the
     distribution of its multi-step rollouts to the real ones with a WGAN (hinge loss, gradient penalty; the model is the
@@ -151,11 +152,11 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         iterations an epoch of the next generations by this factor (at least 1) and a pass divides them by it (at most
         ``n_policy``), so the dream moves the policy less far from a start the real env kept where the dream misled it
         (``real/policy_iterations``). 1: always ``n_policy``
-    :param real_revert_last: Not in the paper: with ``real_revert_tolerance``, ``learn`` returns once the budget's last
-        real collection has scored the policy (reverted if it dropped), not after a dream training no real step checked;
-        the next ``learn`` call trains on that collection first (so a call of a single collection trains nothing). A
-        last collection without a whole episode scores nothing: the policy returns unchecked. False: the last
-        collection trains the policy too
+    :param real_revert_last: Not in the paper: with ``real_revert_tolerance`` (or ``real_candidates``), ``learn`` returns
+        once the budget's last real collection has scored the policy (reverted if it dropped; the best candidate), not
+        after a dream training no real step checked; the next ``learn`` call trains on that collection first (so a call
+        of a single collection trains nothing). A last collection without a whole episode scores nothing: the policy
+        returns unchecked. False: the last collection trains the policy too
     :param real_revert_after_gain: Not in the paper: with ``real_revert_tolerance``, no policy is reverted (each
         becomes the reference) until one has scored above the first scored policy, the untrained one: the bar guards a
         gain, not the start. On HalfCheetah-v5 the untrained policy's mean action stands still (a score of about 0),
@@ -165,6 +166,11 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         collection act by the policy's mean action, the action it is evaluated by; ``real_revert_tolerance`` scores the
         policy by their returns alone (``real/mean_action_return``), not by its exploring ones. Their steps teach the
         model as the others do (and count in ``rollout/ep_rew_mean``). 0: every episode explores
+    :param real_candidates: Not in the paper: each generation's dream training keeps this many copies of the policy at
+        evenly spaced TRPO iterations (the last the policy it ends on); the next real collection scores each, and the
+        policy the training began from, by one mean-action episode and goes on with the best, exploring (see
+        :mod:`sb3_mi.candidates`; ``real/candidate_<j>_return``, ``real/chosen_candidate``, 0 the policy the training
+        began from). The real env so decides how far to follow each dream training. 0: off
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -258,6 +264,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
         real_revert_last: bool = False,
         real_revert_after_gain: bool = False,
         real_score_episodes: int = 0,
+        real_candidates: int = 0,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -319,6 +326,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MIPersistence, BaseAlgorithm):
             real_revert_tolerance, real_revert_shrink, real_revert_noise, real_revert_last, real_revert_after_gain
         )
         self.real_score_episodes = real_score_episodes
+        self._init_real_candidates(real_candidates)
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

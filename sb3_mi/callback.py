@@ -18,7 +18,10 @@ class ModelImitationCallback(BaseCallback):
     .. code-block:: text
 
         for generation i = 0, 1, 2, ...                      (until total_timesteps real steps)
-            collect D_i in the real env with pi_theta         (line 4; the user's callbacks see these steps)
+            collect D_i in the real env with pi_theta         (line 4; the user's callbacks see these steps; with
+                                                               MIAgent's real_candidates, pi_theta is the best of the
+                                                               copies the last training kept, and its start, scored
+                                                               by a mean-action episode each in D_i)
             push pi_theta into the queue Q_pi of length q     (line 5)
             a new pi_theta where policy_reset_every is due    (not in the paper: MIAgent's policy_reset_every)
             pi_theta back to the last policy not reverted     (not in the paper: MIAgent's real_revert_tolerance)
@@ -30,7 +33,8 @@ class ModelImitationCallback(BaseCallback):
                 n_transition model-imitation updates          (lines 7-9: Eq. (tloss) and Eq. (hinge-wgan-kai))
                 reset the dream from real start states
                 n_policy TRPO iterations in the dream         (lines 10-12: the rollouts between two such decisions;
-                                                               fewer with policy_validation, ME-TRPO's stop)
+                                                               fewer with policy_validation, ME-TRPO's stop; copies
+                                                               kept for real_candidates)
 
     :param agent: The MIAgent that owns the real env, the data, the models and the inner TRPO
     :param callback: The user's callbacks, called on real env steps only (``model`` is the MIAgent)
@@ -57,6 +61,7 @@ class ModelImitationCallback(BaseCallback):
         end = self.iteration > 0 and in_epoch == 0  # the epoch's last TRPO iteration is done
         if agent.validation_stops(n_policy if end else in_epoch, end) and not end:  # no longer improves on most
             self.iteration += n_policy - in_epoch  # skip the epoch's remaining TRPO iterations
+        agent.keep_candidate(self.iteration, agent.n_epochs * n_policy)  # real_candidates: a copy at each of its marks
         if self.iteration % n_policy == 0:
             if self.epoch % agent.n_epochs == 0:
                 if self.collected:

@@ -23,6 +23,7 @@ class Generation:
     terminated: th.Tensor
     steps_to_end: th.Tensor
     episode_starts: th.Tensor | None = None  # True where obs is the first state of an episode
+    segment_starts: th.Tensor | None = None  # real_candidates: where real segments may start (None: anywhere)
 
     def __len__(self) -> int:
         return self.obs.shape[0]
@@ -32,6 +33,8 @@ class Generation:
         for name in ("obs", "actions", "rewards", "next_obs", "terminated", "steps_to_end", "episode_starts"):
             if getattr(self, name, None) is not None:
                 setattr(self, name, getattr(self, name)[n:])
+        if getattr(self, "segment_starts", None) is not None:
+            self.segment_starts = self.segment_starts[self.segment_starts >= n] - n  # type: ignore[index,operator]
 
 
 def steps_to_end(ends: np.ndarray) -> np.ndarray:
@@ -101,11 +104,13 @@ class RealTransitions:
         terminated: np.ndarray,
         truncated: np.ndarray,
         episode_starts: np.ndarray | None = None,
+        imitable: np.ndarray | None = None,
     ) -> Generation:
         """
         Store the chunk of generation ``index``. Arrays are time-major, shape (n_steps, n_envs, ...), as a VecEnv yields them;
         ``next_obs`` holds the true last observation where an episode ended (not the reset one); ``episode_starts`` flags
-        the observations that began an episode.
+        the observations that began an episode; ``imitable`` (``real_candidates``; None: all) flags the steps of the
+        policy queued for the generation, the only ones real segments are drawn from (a stretch ends where it changes).
 
         :return: The stored generation
         """
@@ -116,6 +121,10 @@ class RealTransitions:
 
         ends = np.logical_or(terminated, truncated)
         ends[-1, :] = True  # a chunk's last step ends its stretch: the next one was never recorded here
+        segment_starts = None
+        if imitable is not None and not imitable.all():
+            ends[:-1] |= imitable[:-1] != imitable[1:]  # another policy acts from the next step on
+            segment_starts = th.as_tensor(np.flatnonzero(env_major(imitable)), device=self.device)
         chunk = Generation(
             index=index,
             obs=th.as_tensor(env_major(obs), device=self.device),
@@ -125,6 +134,7 @@ class RealTransitions:
             terminated=th.as_tensor(env_major(terminated), device=self.device),
             steps_to_end=th.as_tensor(steps_to_end(env_major(ends)), device=self.device),
             episode_starts=None if episode_starts is None else th.as_tensor(env_major(episode_starts), device=self.device),
+            segment_starts=segment_starts,
         )
         return self.append(chunk)
 
@@ -205,8 +215,13 @@ class RealTransitions:
         """
         Draw ``n`` real segments of at most ``horizon`` steps from a chunk.
 
-        :return: Start indices (n,) and lengths (n,), each length = min(horizon, steps_to_end[start])
+        :return: Start indices (n,) and lengths (n,), each length = min(horizon, steps_to_end[start]); only at the
+            chunk's ``segment_starts`` where it has them
         """
-        starts = th.randint(len(chunk), (n,), generator=generator, device=self.device)
+        allowed = getattr(chunk, "segment_starts", None)  # None: anywhere (and in chunks saved before real_candidates)
+        if allowed is None or len(allowed) == 0:
+            starts = th.randint(len(chunk), (n,), generator=generator, device=self.device)
+        else:
+            starts = allowed[th.randint(len(allowed), (n,), generator=generator, device=self.device)]
         lengths = chunk.steps_to_end[starts].clamp(max=horizon)
         return starts, lengths

@@ -8,10 +8,42 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import obs_as_tensor
 
+from sb3_mi.candidates import CandidateScoring
 from sb3_mi.data import whole_episode_returns
 
 if TYPE_CHECKING:
     from sb3_mi.agent import MIAgent
+
+
+def policy_actions(
+    agent: "MIAgent", acting: np.ndarray, scoring: CandidateScoring | None
+) -> tuple[th.Tensor, np.ndarray | None]:
+    """
+    :param agent: The MIAgent
+    :param acting: The envs whose episode acts by the policy's mean action (``real_score_episodes``)
+    :param scoring: ``real_candidates``' scoring of this collection (None: off)
+    :return: The actions of the real envs at their current observations (the policy's draws, its mean action in the
+        ``acting`` envs, a candidate's mean action in the envs scoring it; NaN if the policy's parameters are), and the
+        candidate each env acts by (None without ``scoring``)
+    """
+    n_envs, shape = len(acting), agent.action_space.shape
+    by = None if scoring is None else np.full(n_envs, scoring.current)
+    try:
+        with th.no_grad():  # the policy's own actions (the draws of its forward pass, without the value net)
+            obs = obs_as_tensor(agent._last_obs, agent.device)  # type: ignore[arg-type]
+            assert isinstance(obs, th.Tensor)  # MIAgent's validate_spaces refuses any space but a Box
+            distribution = agent.policy.get_distribution(obs)
+            actions = distribution.get_actions().reshape((n_envs, *shape))
+            if acting.any():  # real_score_episodes: these envs act by the mean action
+                mask = th.as_tensor(acting, device=actions.device)
+                actions[mask] = distribution.get_actions(deterministic=True).reshape(actions.shape)[mask]
+            if scoring is not None:  # real_candidates: the scoring envs act by their candidate's mean action
+                by = scoring.act(obs, actions, np.array(agent._last_episode_starts, dtype=bool))
+    except ValueError as error:  # torch's distributions refuse NaN parameters
+        actions = th.full((n_envs, *shape), float("nan"))
+        if all(th.isfinite(param).all() for param in agent.policy.parameters()):
+            raise error
+    return actions, by
 
 
 def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool:
@@ -36,24 +68,17 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     record: dict[str, list[np.ndarray]] = {k: [] for k in keys}
     owed = np.full(n_envs, agent.real_score_episodes)  # real_score_episodes: the mean-action episodes each env still owes
     acting = np.array(agent._last_episode_starts, dtype=bool) & (owed > 0)  # envs whose episode acts by the mean action
-    scored = []
+    scored, acted_by = [], []  # acted_by: the candidate each env's step acted by (real_candidates)
+    scoring = agent.candidate_scoring(n_envs)  # real_candidates: the policies this collection chooses among
     agent.policy.set_training_mode(False)
     callback.on_rollout_start()
     continue_training = True
     for step in range(n_iters):
         if agent.use_sde and (step == 0 or (agent.sde_sample_freq > 0 and step % agent.sde_sample_freq == 0)):
             agent.policy.reset_noise(n_envs)  # as SB3's collect_rollouts samples gSDE's exploration matrices
-        try:
-            with th.no_grad():  # the policy's own actions (the draws of its forward pass, without the value net)
-                distribution = agent.policy.get_distribution(obs_as_tensor(agent._last_obs, agent.device))  # type: ignore[arg-type]
-                actions = distribution.get_actions().reshape((n_envs, *agent.action_space.shape))
-                if acting.any():  # real_score_episodes: these envs act by the mean action
-                    mask = th.as_tensor(acting, device=actions.device)
-                    actions[mask] = distribution.get_actions(deterministic=True).reshape(actions.shape)[mask]
-        except ValueError as error:  # torch's distributions refuse NaN parameters
-            actions = th.full((n_envs, *agent.action_space.shape), float("nan"))
-            if all(th.isfinite(param).all() for param in agent.policy.parameters()):
-                raise error
+        actions, by = policy_actions(agent, acting, scoring)
+        if by is not None:
+            acted_by.append(by)
         clipped_actions = np.clip(actions.cpu().numpy(), agent.action_space.low, agent.action_space.high)
         if not np.all(np.isfinite(clipped_actions)):
             raise FloatingPointError(
@@ -84,6 +109,8 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
         for key, value in zip(record, values, strict=True):
             record[key].append(np.array(value, copy=True))
         scored.append(acting)
+        if scoring is not None and scoring.observe(rewards, dones):  # every candidate scored: go on with the best
+            agent.adopt_candidate(scoring)
         owed -= dones & acting  # a mean-action episode ended: the env owes one fewer
         acting = np.where(dones, owed > 0, acting)  # the next episode acts by the mean action while the env owes one
         callback.update_locals(locals())
@@ -94,7 +121,17 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
             break
     callback.on_rollout_end()
     data = {key: np.stack(values) for key, values in record.items()}
-    chunk = agent.real_data.add(agent.generation, *data.values())
+    imitable = None  # real_candidates: the steps of the queued policy alone are the model imitation's real segments
+    if scoring is not None:
+        if scoring.chosen is None:  # the collection ended before every candidate had a whole episode
+            scoring.choose()
+            agent.adopt_candidate(scoring)
+        imitable = np.stack(acted_by)[: len(data["rewards"])] == scoring.chosen
+    chunk = agent.real_data.add(
+        agent.generation, data["obs"], data["actions"], data["rewards"], data["next"], data["terminated"],
+        data["truncated"], data["episode_starts"], imitable=imitable,
+    )  # fmt: skip
+    agent.end_candidates(scoring)
     ends = data["terminated"] | data["truncated"]
     starts = data["episode_starts"]
     if agent.real_score_episodes > 0:  # the mean-action episodes alone

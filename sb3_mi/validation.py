@@ -29,7 +29,7 @@ def validate_settings(agent: Any) -> None:
         )
     if not isinstance(agent.max_rollbacks, int) or agent.max_rollbacks < 1:
         raise ValueError(f"max_rollbacks must be an integer >= 1, got {agent.max_rollbacks!r}")
-    for name in ("n_l2_steps", "policy_reset_every", "real_score_episodes"):  # 0: none, never
+    for name in ("n_l2_steps", "policy_reset_every", "real_score_episodes", "real_candidates"):  # 0: none, never
         value = getattr(agent, name)
         if not isinstance(value, int) or value < 0:
             raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
@@ -67,10 +67,24 @@ def validate_revert_settings(agent: Any) -> None:
             f"real_revert_noise must be >= 0 (0: off), and above 0 only with real_revert_tolerance set, got "
             f"{agent.real_revert_noise!r} with real_revert_tolerance={tolerance!r}"
         )
-    needs_tolerance = {"real_revert_last": "ends learn on the check of", "real_revert_after_gain": "delays the reverts of"}
-    for name, what in needs_tolerance.items():
-        if getattr(agent, name) and tolerance is None:
-            raise ValueError(f"{name} {what} real_revert_tolerance: set real_revert_tolerance (0.1, ...) or {name}=False")
+    if agent.real_revert_after_gain and tolerance is None:
+        raise ValueError(
+            "real_revert_after_gain delays the reverts of real_revert_tolerance: set real_revert_tolerance (0.1, ...) or "
+            "real_revert_after_gain=False"
+        )
+    if agent.real_revert_last and tolerance is None and not agent.real_candidates:
+        raise ValueError(
+            "real_revert_last ends learn on the real check of real_revert_tolerance or real_candidates: set one of them "
+            "(real_revert_tolerance=0.1, real_candidates=2, ...) or real_revert_last=False"
+        )
+    if agent.real_candidates:
+        for name, off in (("real_revert_tolerance", None), ("real_score_episodes", 0), ("policy_reset_every", 0)):
+            if getattr(agent, name) != off:
+                raise ValueError(
+                    f"real_candidates chooses the policy by its own mean-action episodes in each real collection; "
+                    f"{name} also decides the policy or its episodes there: set one of them ({name}={off!r} or "
+                    "real_candidates=0)"
+                )
     if tolerance is not None and agent.policy_reset_every > 0:
         raise ValueError(
             "real_revert_tolerance and policy_reset_every both replace the policy once a generation's data are "

@@ -55,7 +55,11 @@ def test_vec_normalize_obs_is_refused():
         (dict(real_revert_tolerance=0.1, real_revert_shrink=0.0), "real_revert_shrink must be in"),
         (dict(real_revert_tolerance=0.1, real_revert_noise=-1.0), "real_revert_noise must be >= 0"),
         (dict(real_revert_noise=1.0), "only with real_revert_tolerance"),
-        (dict(real_revert_last=True), "set real_revert_tolerance"),
+        (dict(real_revert_last=True), "real_revert_last ends learn on the real check"),
+        (dict(real_candidates=-1), "real_candidates must be an integer >= 0"),
+        (dict(real_candidates=2, real_revert_tolerance=0.1), "real_revert_tolerance=None or real_candidates=0"),
+        (dict(real_candidates=2, real_score_episodes=1), "real_score_episodes=0 or real_candidates=0"),
+        (dict(real_candidates=2, policy_reset_every=2), "policy_reset_every=0 or real_candidates=0"),
         (dict(real_revert_after_gain=True), "set real_revert_tolerance"),
     ],
 )

@@ -1,0 +1,150 @@
+"""
+``real_candidates`` (not in the paper): the real env chooses among policies along the dream's last training.
+
+A generation's dream training keeps ``real_candidates`` copies of the policy at evenly spaced TRPO iterations (the last
+one the policy it ends on). The next real collection scores each of them, and the policy that training began from, by
+one episode of its mean action, and goes on with the best: the rest of the collection explores with it, it is queued
+(Algorithm 1, line 5) and the next dream training starts from it. The real env so picks how far to follow the dream
+each generation, the policy a training began from scored again beside its successors (no stale or lucky score
+stands as a bar). The episodes of the candidates not chosen teach the L2 term and give the dream its start states but
+no real segments of the model imitation, whose synthetic rollouts are those of the queued policy.
+"""
+
+from collections import deque
+from collections.abc import Sequence
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+
+def candidate_marks(n_iterations: int, n_candidates: int) -> list[int]:
+    """
+    :param n_iterations: TRPO iterations of a generation's dream training
+    :param n_candidates: ``real_candidates``
+    :return: The iterations after which a candidate is kept, evenly spaced, the last one ``n_iterations`` (fewer than
+        ``n_candidates`` where the training has fewer iterations)
+    """
+    return sorted({max(1, round(j * n_iterations / n_candidates)) for j in range(1, n_candidates + 1)})
+
+
+class CandidateScoring:
+    """
+    One real collection's scoring of the candidates: each env's episodes that begin while a candidate is unscored act
+    by the next candidate's mean action, in order; once every candidate has a whole episode's return (or the
+    collection ends), the best one is chosen (ties to the newer). Until then the envs not scoring act by the agent's
+    policy, the newest candidate.
+
+    :param modules: The candidates as policies (the one the training began from first, the newest last)
+    :param n_envs: Number of real envs
+    """
+
+    def __init__(self, modules: Sequence[ActorCriticPolicy], n_envs: int) -> None:
+        self.modules = modules
+        self.pending = deque(range(len(modules)))  # candidates still to begin their episode
+        self.acting = np.full(n_envs, -1)  # the candidate acting by its mean action in each env (-1: the agent's policy)
+        self.returns = np.zeros(n_envs)
+        self.scores: dict[int, float] = {}
+        self.current = len(modules) - 1  # the candidate the agent's policy is: the newest until the choice
+        self.chosen: int | None = None
+
+    def act(self, obs: th.Tensor, actions: th.Tensor, episode_starts: np.ndarray) -> np.ndarray:
+        """
+        Put the mean actions of the scoring candidates into ``actions`` (in place).
+
+        :param obs: The envs' observations, as the policy reads them
+        :param actions: The agent's policy's actions, (n_envs, action_dim)
+        :param episode_starts: True where an env's step begins an episode
+        :return: The candidate each env's step acts by (the agent's policy counts as the candidate it is)
+        """
+        for env in np.flatnonzero(episode_starts & (self.acting < 0)):
+            if self.pending:
+                self.acting[env], self.returns[env] = self.pending.popleft(), 0.0
+        for j in np.unique(self.acting[self.acting >= 0]):
+            mask = th.as_tensor(self.acting == j, device=actions.device)
+            mean = self.modules[j].get_distribution(obs[mask]).get_actions(deterministic=True)
+            actions[mask] = mean.reshape(actions[mask].shape)
+        return np.where(self.acting >= 0, self.acting, self.current)
+
+    def observe(self, rewards: np.ndarray, dones: np.ndarray) -> bool:
+        """
+        :param rewards: The step's rewards
+        :param dones: The step's episode ends
+        :return: Whether the choice was made at this step
+        """
+        scoring = self.acting >= 0
+        self.returns[scoring] += rewards[scoring]
+        for env in np.flatnonzero(dones & scoring):
+            self.scores[int(self.acting[env])], self.acting[env] = float(self.returns[env]), -1
+        if self.chosen is None and not self.pending and (self.acting < 0).all():
+            self.choose()
+            return True
+        return False
+
+    def choose(self) -> int:
+        """:return: The best scored candidate (ties to the newer; none scored: the newest), now the current one"""
+        self.acting[:] = -1  # a collection that ends mid-episode leaves that candidate unscored
+        self.chosen = self.current = max(self.scores, key=lambda j: (self.scores[j], j)) if self.scores else self.current
+        return self.chosen
+
+
+class MICandidates(BaseAlgorithm):
+    """The ``real_candidates`` side of :class:`sb3_mi.MIAgent` (its state, the copies kept, the choice). A base class only."""
+
+    policy: ActorCriticPolicy
+    real_candidates: int
+    real_candidate_states: list[dict[str, th.Tensor]]
+    real_candidates_kept: int
+
+    def _load_policy(self, state: dict[str, th.Tensor]) -> None:
+        raise NotImplementedError  # MIDreamLearning's
+
+    def _init_real_candidates(self, n_candidates: int) -> None:
+        """``real_candidates`` and its state: the candidates kept (their parameters), the marks they were kept at."""
+        self.real_candidates, self.real_candidate_states, self.real_candidates_kept = n_candidates, [], 0
+
+    def keep_candidate(self, iteration: int, n_iterations: int) -> None:
+        """
+        Keep a copy of the policy where ``iteration`` has reached one of :func:`candidate_marks` not yet kept.
+
+        :param iteration: TRPO iterations of the generation's dream training done (or skipped) so far
+        :param n_iterations: TRPO iterations of the generation's dream training
+        """
+        if not self.real_candidates or not self.real_candidate_states or iteration == 0:
+            return
+        due = sum(mark <= iteration for mark in candidate_marks(n_iterations, self.real_candidates))
+        if due > self.real_candidates_kept:
+            self.real_candidate_states.append({k: v.detach().clone() for k, v in self.policy.state_dict().items()})
+            self.real_candidates_kept = due
+
+    def candidate_scoring(self, n_envs: int) -> CandidateScoring | None:
+        """:return: The scoring of the candidates kept for this collection (None: off, or nothing to choose from)"""
+        if not self.real_candidates or len(self.real_candidate_states) < 2:
+            return None
+        modules = []
+        for state in self.real_candidate_states:
+            with th.random.fork_rng(devices=[]):  # the run's random stream stays the same (as the queue's copies)
+                module = type(self.policy)(**self.policy._get_constructor_parameters()).to(self.policy.device)
+            module.load_state_dict(state)
+            module.set_training_mode(False)
+            modules.append(module)
+        return CandidateScoring(modules, n_envs)
+
+    def adopt_candidate(self, scoring: CandidateScoring) -> None:
+        """Load the chosen candidate into the policy (in place; the newest, the policy itself, is left untouched)."""
+        assert scoring.chosen is not None
+        if scoring.chosen != len(self.real_candidate_states) - 1:
+            self._load_policy(self.real_candidate_states[scoring.chosen])
+
+    def end_candidates(self, scoring: CandidateScoring | None) -> None:
+        """After a real collection: log the candidates' scores and the choice; the policy now is the first candidate."""
+        if scoring is not None:
+            for j, score in sorted(scoring.scores.items()):
+                self.logger.record(f"real/candidate_{j}_return", score)
+            self.logger.record("real/chosen_candidate", scoring.chosen)
+            if scoring.chosen in scoring.scores:
+                self.logger.record("real/chosen_return", scoring.scores[scoring.chosen])
+        if self.real_candidates:
+            self.real_candidate_states = [{k: v.detach().clone() for k, v in self.policy.state_dict().items()}]
+            self.real_candidates_kept = 0
