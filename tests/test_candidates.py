@@ -1,0 +1,125 @@
+"""real_candidates (not in the paper): the real env chooses among the copies of the policy its last dream training kept."""
+
+import itertools
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import KVWriter, Logger
+
+from sb3_mi import MIAgent
+from sb3_mi.candidates import CandidateScoring, candidate_marks
+from sb3_mi.data import RealTransitions
+from sb3_mi.real import collect_real
+
+
+class Recorder(KVWriter):
+    """Keeps every dump of the logger."""
+
+    def __init__(self) -> None:
+        self.dumps: list[dict] = []
+
+    def write(self, key_values: dict, key_excluded: dict, step: int = 0) -> None:
+        self.dumps.append(dict(key_values))
+
+
+def test_candidate_marks_are_evenly_spaced_and_end_on_the_training():
+    assert candidate_marks(40, 2) == [20, 40]
+    assert candidate_marks(40, 3) == [13, 27, 40]
+    assert candidate_marks(40, 1) == [40]
+    assert candidate_marks(2, 5) == [1, 2]  # fewer iterations than candidates: one copy an iteration
+
+
+def test_the_best_score_is_chosen_ties_to_the_newer_and_none_scored_keeps_the_newest():
+    scoring = CandidateScoring([None, None, None], n_envs=1)  # type: ignore[list-item]  # no candidate acts here
+    scoring.scores = {0: 5.0, 1: 5.0, 2: 3.0}
+    assert scoring.choose() == 1 and scoring.current == 1
+    assert CandidateScoring([None, None], n_envs=2).choose() == 1  # type: ignore[list-item]
+
+
+def test_only_imitable_steps_start_real_segments_and_a_change_of_policy_ends_a_stretch():
+    """One env, 6 steps, no episode end: steps 2-4 are the queued policy's. Real segments start there only, and the
+    stretch of consecutive transitions ends at step 4 (step 5 is another policy's), so no segment crosses into it."""
+    data, n = RealTransitions(), 6
+    zeros = np.zeros((n, 1), dtype=bool)
+    imitable = np.array([[False], [False], [True], [True], [True], [False]])
+    obs = np.arange(n, dtype=np.float32).reshape(n, 1, 1)
+    chunk = data.add(0, obs, np.zeros((n, 1, 1)), np.zeros((n, 1)), obs + 1, zeros, zeros, zeros, imitable=imitable)
+    assert chunk.steps_to_end.tolist() == [2, 1, 3, 2, 1, 1]
+    assert chunk.segment_starts is not None and chunk.segment_starts.tolist() == [2, 3, 4]
+    starts, lengths = data.sample_segments(chunk, 200, 5, generator=th.Generator().manual_seed(0))
+    assert set(starts.tolist()) == {2, 3, 4} and th.equal(lengths, 5 - starts)
+    chunk.trim_front(3)  # the buffer's cap drops the oldest three steps: the starts follow
+    assert chunk.segment_starts.tolist() == [0, 1]
+    everything = data.add(1, obs, np.zeros((n, 1, 1)), np.zeros((n, 1)), obs + 1, zeros, zeros, zeros, imitable=~zeros)
+    assert everything.segment_starts is None  # all the queued policy's: anywhere, as without real_candidates
+
+
+def test_each_candidate_acts_one_episode_by_its_mean_action_and_the_best_goes_on(tiny):
+    """InvertedPendulum-v5, 2 envs, three candidates (the actions' biases apart): the episodes that begin first take the
+    candidates in order, each by its mean action; once all three are scored the best (ties to the newer) is the policy
+    (it explores from then on), the steps of the others are not imitated, and it is the next training's start."""
+    env = make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0)
+    agent = MIAgent("MlpPolicy", env, seed=0, real_candidates=2, **tiny)
+    _, callback = agent._setup_learn(1000)
+    states = []
+    for bias in (-0.4, 0.0, 0.4):
+        agent.policy.action_net.bias.data.fill_(bias)
+        states.append({k: v.clone() for k, v in agent.policy.state_dict().items()})
+    agent.real_candidate_states = [{k: v.clone() for k, v in state.items()} for state in states]  # the newest is the policy
+    collect_real(agent, callback, 200)
+    chunk, values = agent.real_data.generations[-1], agent.logger.name_to_value
+    scores = {j: values[f"real/candidate_{j}_return"] for j in range(3)}
+    chosen = max(scores, key=lambda j: (scores[j], j))
+    assert values["real/chosen_candidate"] == chosen and values["real/chosen_return"] == scores[chosen]
+    for name, value in agent.policy.state_dict().items():
+        assert th.equal(value, states[chosen][name]), name
+    assert len(agent.real_candidate_states) == 1 and agent.real_candidates_kept == 0  # the next training's start
+    for name, value in agent.real_candidate_states[0].items():
+        assert th.equal(value, states[chosen][name]), name
+    means = []
+    for state in states:
+        agent.policy.load_state_dict(state)
+        means.append(np.clip(agent.policy.predict(chunk.obs.numpy(), deterministic=True)[0], -3.0, 3.0))
+    episodes, starts = {}, chunk.episode_starts.numpy()
+    for block in range(2):  # each env's 100 steps are contiguous; both begin with a new episode
+        first = 100 * block
+        ends = np.flatnonzero((chunk.steps_to_end[first : first + 100] == 1).numpy()) + first
+        bounds = [first, *(ends + 1)]
+        episodes[block] = [(a, b) for a, b in itertools.pairwise(bounds) if starts[a]]
+    order = [episodes[0][0], episodes[1][0], *episodes[0][1:2], *episodes[1][1:2]]  # the first steps of both envs
+    scored = sorted(order, key=lambda ab: (ab[0] % 100, ab[0]))[:3]  # the candidates' episodes in the order they began
+    imitable = set(chunk.segment_starts.tolist()) if chunk.segment_starts is not None else set(range(200))
+    for j, (a, b) in enumerate(scored):
+        np.testing.assert_allclose(chunk.actions[a:b].numpy(), means[j][a:b], atol=1e-6)
+        assert float(chunk.rewards[a:b].sum()) == pytest.approx(scores[j])
+        assert set(range(a, b)) <= imitable if j == chosen else not set(range(a, b)) & imitable
+
+
+def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(tiny, tmp_path):
+    """Pendulum-v1 (200-step episodes), 600 real steps a generation, two copies kept a training: every collection after
+    the first scores three candidates and queues the chosen one; with real_revert_last learn returns on the last choice,
+    and a save keeps the candidates."""
+    agent = MIAgent(
+        "MlpPolicy", "Pendulum-v1", seed=0, real_candidates=2, real_revert_last=True, **{**tiny, "n_real_steps": 600}
+    )
+    recorder = Recorder()
+    agent.set_logger(Logger(None, [recorder]))
+    for budget in (600, 1200, 1800):
+        agent.learn(budget - agent.num_timesteps, reset_num_timesteps=False)
+        logs = recorder.dumps[-1]  # the last collection's (learn returned on it)
+        if budget == 600:  # the first collection has nothing to choose from
+            assert not any(key.startswith("real/cand") for key in logs)
+        else:  # the start and the two copies of the last training, one 200-step episode each
+            assert {f"real/candidate_{j}_return" for j in range(3)} <= set(logs) and logs["real/chosen_candidate"] in (0, 1, 2)
+            for name, value in agent.policy_queue[-1].items():
+                assert th.equal(value, agent.policy.state_dict()[name]), name  # the chosen policy is queued
+        assert agent.real_check_pending and len(agent.real_candidate_states) == 1  # learn returned on the choice
+    assert agent.generation == 3
+    assert all(chunk.segment_starts is not None for chunk in agent.real_data.generations[1:])
+    agent.save(tmp_path / "mi.zip")
+    loaded = MIAgent.load(tmp_path / "mi.zip")
+    assert loaded.real_candidates == 2 and len(loaded.real_candidate_states) == 1
+    for name, value in loaded.real_candidate_states[0].items():
+        assert th.equal(value, agent.real_candidate_states[0][name]), name
