@@ -53,8 +53,11 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     and ended in it (``real_returns``) and update the state normaliser. With ``real_score_episodes`` k > 0 (not in the
     paper), each env's first k episodes that begin in the collection act by the policy's mean action (the deterministic
     action the policy is evaluated by) and ``real_returns`` holds their returns alone; their steps are stored in D_i as
-    the others are. Like SB3's ``collect_rollouts``, it calls the user's callbacks after every real vector step and
-    counts ``num_timesteps``.
+    the others are. With ``real_candidates`` (not in the paper), the episodes that begin while a candidate is unscored
+    act by the candidates' mean actions, one each, and the policy becomes the best of them once all are scored
+    (:class:`sb3_mi.candidates.CandidateScoring`); the steps of the others are no real segments of the model imitation.
+    Like SB3's ``collect_rollouts``, it calls the user's callbacks after every real vector step and counts
+    ``num_timesteps``.
 
     :param agent: The MIAgent
     :param callback: The user's callbacks
