@@ -123,3 +123,48 @@ def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(t
     assert loaded.real_candidates == 2 and len(loaded.real_candidate_states) == 1
     for name, value in loaded.real_candidate_states[0].items():
         assert th.equal(value, agent.real_candidate_states[0][name]), name
+
+
+def test_candidate_scores_read_a_runs_logs_of_either_option(tmp_path, capsys):
+    """benchmarks/candidate_scores.py on scripted tensorboard logs: a run with candidates (its start scored again each
+    collection) and one with the reverts (the start a reference's old score); --out rows replot with --rows."""
+    import sys
+    from pathlib import Path
+
+    from stable_baselines3.common.logger import TensorBoardOutputFormat
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from candidate_scores import main, read_scores, summary
+
+    keys = ("real/candidate_0_return", "real/candidate_1_return", "real/candidate_2_return", "real/chosen_candidate")
+    logs = {
+        "cand": [  # start, middle, end; chosen (the third collection ended before the end's episode)
+            dict(zip(keys, (0.0, -50.0, 100.0, 2), strict=True)),
+            dict(zip(keys, (60.0, 80.0, 20.0, 1), strict=True)),
+            {keys[0]: 90.0, keys[1]: 10.0, keys[3]: 0},
+        ],
+        "revert": [
+            {"real/generation_return": 5.0, "real/reference_return": 5.0, "real/reverts": 0},
+            {"real/generation_return": -20.0, "real/reference_return": 5.0, "real/reverts": 1},
+            {"real/generation_return": 30.0, "real/reference_return": 30.0, "real/reverts": 1},
+        ],
+    }
+    for name, dumps in logs.items():
+        writer = TensorBoardOutputFormat(str(tmp_path / name))
+        for step, values in enumerate(dumps, start=1):
+            writer.write(values, dict.fromkeys(values), step=4000 * step)
+        writer.close()
+    cand, revert = read_scores(tmp_path / "cand"), read_scores(tmp_path / "revert")
+    assert cand[2] == {"real_steps": 12000, "start": 90.0, "successors": [10.0, None], "chosen": 0, "rescored": True}
+    stats = summary(cand)
+    assert stats["beaten"] == 2 and stats["successor_1_median_minus_start"] == -50.0
+    assert stats["successor_2_median_minus_start"] == 30.0  # (100 - 0, 20 - 60): the third collection scored no end
+    assert stats["rescore_minus_score_mean"] == -15.0 and stats["rescore_abs_mean"] == 25.0  # 60 - 100, 90 - 80
+    assert [r["chosen"] for r in revert] == [0, 1] and [r["start"] for r in revert] == [5.0, 5.0]
+    assert summary(revert) == {"collections": 2, "beaten": 1, "successor_1_median_minus_start": 0.0}
+    rows, png = tmp_path / "rows.jsonl", tmp_path / "p.png"
+    main(["--tb", str(tmp_path / "cand"), str(tmp_path / "revert"), "--out", str(rows)])
+    main(["--rows", str(rows), "--plot", str(png)])
+    assert png.is_file() and capsys.readouterr().out.count("'beaten': 2") == 2
+    with pytest.raises(ValueError, match="not a run of either option"):
+        read_scores(tmp_path)
