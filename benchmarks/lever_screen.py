@@ -164,6 +164,10 @@ LEVERS: dict[str, str] = {
     # real_4000_score_last's bar stuck at a reference the full training broke many times (HalfCheetah-v5 seed 1, 24k-62k)
     # a shorter step can pass, and the reference is scored again each generation, not held at a score read once
     "real_4000_cand2_last": "n_real_steps=4000 real_candidates=2 real_revert_last=True",
+    # real_candidates 1: the start and the end of each dream training alone, each scored by one mean-action episode (two
+    # exploring episodes a collection): real_4000_score_last's reverts, but the reference scored again each generation
+    # beside its successor, and no best of three noisy scores (real_4000_cand2_last's choice read 120 high on seed 0)
+    "real_4000_cand1_last": "n_real_steps=4000 real_candidates=1 real_revert_last=True",
     # real_4000_cand2_last on Hopper-v5's best lever, gSDE exploration (sde_4000): there the last dream training took seed
     # 4's policy from 2,278 to 978 (benchmarks/stochastic_policy.py), and the hopper's short early episodes make the
     # three mean-action episodes cheap
