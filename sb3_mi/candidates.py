@@ -18,6 +18,8 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from sb3_mi.policies import policy_like, policy_state
+
 
 def candidate_marks(n_iterations: int, n_candidates: int) -> list[int]:
     """
@@ -115,7 +117,7 @@ class MICandidates(BaseAlgorithm):
             return
         due = sum(mark <= iteration for mark in candidate_marks(n_iterations, self.real_candidates))
         if due > self.real_candidates_kept:
-            self.real_candidate_states.append({k: v.detach().clone() for k, v in self.policy.state_dict().items()})
+            self.real_candidate_states.append(policy_state(self.policy))
             self.real_candidates_kept = due
 
     def candidate_scoring(self, n_envs: int) -> CandidateScoring | None:
@@ -124,8 +126,7 @@ class MICandidates(BaseAlgorithm):
             return None
         modules = []
         for state in self.real_candidate_states:
-            with th.random.fork_rng(devices=[]):  # the run's random stream stays the same (as the queue's copies)
-                module = type(self.policy)(**self.policy._get_constructor_parameters()).to(self.policy.device)
+            module = policy_like(self.policy)
             module.load_state_dict(state)
             module.set_training_mode(False)
             modules.append(module)
@@ -146,5 +147,5 @@ class MICandidates(BaseAlgorithm):
             if scoring.chosen in scoring.scores:
                 self.logger.record("real/chosen_return", scoring.scores[scoring.chosen])
         if self.real_candidates:
-            self.real_candidate_states = [{k: v.detach().clone() for k, v in self.policy.state_dict().items()}]
+            self.real_candidate_states = [policy_state(self.policy)]
             self.real_candidates_kept = 0

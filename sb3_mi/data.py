@@ -218,8 +218,8 @@ class RealTransitions:
         :return: Start indices (n,) and lengths (n,), each length = min(horizon, steps_to_end[start]); only at the
             chunk's ``segment_starts`` where it has them
         """
-        allowed = getattr(chunk, "segment_starts", None)  # None: anywhere (and in chunks saved before real_candidates)
-        if allowed is None or len(allowed) == 0:
+        allowed = getattr(chunk, "segment_starts", None)  # None: anywhere (so in chunks saved before real_candidates)
+        if allowed is None or len(allowed) == 0:  # empty: the buffer's cap trimmed every imitable step of the chunk
             starts = th.randint(len(chunk), (n,), generator=generator, device=self.device)
         else:
             starts = allowed[th.randint(len(allowed), (n,), generator=generator, device=self.device)]

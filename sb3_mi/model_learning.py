@@ -15,6 +15,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from sb3_mi.data import RealTransitions
 from sb3_mi.dynamics import GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
+from sb3_mi.policies import policy_like, policy_state
 from sb3_mi.recovery import Rollback
 from sb3_mi.validation import check_finite_stats
 
@@ -42,18 +43,13 @@ class MIModelLearning(BaseAlgorithm):
 
     def push_policy(self) -> None:
         """Algorithm 1, line 5: push a frozen copy of pi_theta into the queue Q_pi (the oldest drops out past q)."""
-        self.policy_queue.append({k: v.detach().clone() for k, v in self.policy.state_dict().items()})
+        self.policy_queue.append(policy_state(self.policy))
         self.generation += 1
 
     def queued_policies(self) -> list[ActorCriticPolicy]:
         """:return: The queue Q_pi as policies, oldest first"""
         while len(self._queue_modules) < len(self.policy_queue):
-            # A new policy of the same class, not a deepcopy: gSDE's sampled matrices hold the graph of log_std, which
-            # deepcopy refuses, and resampling them would change the live policy's noise. Its initialisation draws
-            # from a forked generator, so the run's random stream is the same with or without the copy.
-            with th.random.fork_rng(devices=[]):
-                module = type(self.policy)(**self.policy._get_constructor_parameters())
-            self._queue_modules.append(module.to(self.policy.device))
+            self._queue_modules.append(policy_like(self.policy))
         for module, state in zip(self._queue_modules, self.policy_queue, strict=False):
             module.load_state_dict(state)
             module.set_training_mode(False)

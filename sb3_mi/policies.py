@@ -1,6 +1,6 @@
-"""Policy inputs normalised by the real states' statistics (``MIAgent(normalize_policy_obs=True)``)."""
+"""Copies of MIAgent's policy, and policy inputs normalised by the real states' statistics (``normalize_policy_obs``)."""
 
-from typing import Any
+from typing import Any, TypeVar
 
 import torch as th
 from gymnasium import spaces
@@ -9,6 +9,26 @@ from stable_baselines3.common.preprocessing import get_flattened_obs_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
 from sb3_mi.dynamics.normalizer import RunningNormalizer
+
+
+def policy_state(policy: BasePolicy) -> dict[str, th.Tensor]:
+    """:return: A frozen copy of the policy's parameters and buffers (its ``state_dict``, detached and cloned)"""
+    return {k: v.detach().clone() for k, v in policy.state_dict().items()}
+
+
+PolicyT = TypeVar("PolicyT", bound=BasePolicy)
+
+
+def policy_like(policy: PolicyT) -> PolicyT:
+    """
+    :return: A new policy of the same class and constructor arguments, on the same device (to load a state into). Not a
+        deepcopy: gSDE's sampled matrices hold the graph of log_std, which deepcopy refuses, and resampling them would
+        change the live policy's noise. Its initialisation draws from a forked generator, so the run's random stream is
+        the same with or without the copy.
+    """
+    with th.random.fork_rng(devices=[]):
+        module = type(policy)(**policy._get_constructor_parameters())
+    return module.to(policy.device)
 
 
 class NormalizedFlattenExtractor(BaseFeaturesExtractor):

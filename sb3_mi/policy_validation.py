@@ -11,6 +11,7 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 
 from sb3_mi.dream import DreamDynamics
+from sb3_mi.policies import policy_state
 
 
 @th.no_grad()
@@ -117,7 +118,7 @@ class PolicyValidation:
         self.last = member_returns(policy, self.dynamics, self.starts, self.horizon, self.gamma)
         self._keep(policy)
         if self.keep_best:
-            self.best, self.best_return = _parameters(policy), float(self.last.mean())
+            self.best, self.best_return = policy_state(policy), float(self.last.mean())
         if not self.keep_generation_start:
             return
         if new_generation:
@@ -134,12 +135,12 @@ class PolicyValidation:
 
     def _keep(self, policy: BasePolicy) -> None:
         if self.revert:
-            self.passed = _parameters(policy)
+            self.passed = policy_state(policy)
 
     def _select(self, policy: BasePolicy, returns: th.Tensor) -> None:
         """keep_best: remember the policy if it is the epoch's best so far."""
         if float(returns.mean()) > self.best_return:
-            self.best, self.best_return = _parameters(policy), float(returns.mean())
+            self.best, self.best_return = policy_state(policy), float(returns.mean())
 
     def _load_best(self, policy: BasePolicy, returns: th.Tensor) -> None:
         """keep_best: the epoch ends on ``policy`` (its returns checked): put it back to the epoch's best, if worse."""
@@ -182,8 +183,3 @@ class PolicyValidation:
         if not end:  # an epoch's end has no iterations left to skip
             self.n_stops += 1
         return True
-
-
-def _parameters(policy: BasePolicy) -> dict[str, th.Tensor]:
-    """:return: A copy of the policy's parameters and buffers"""
-    return {k: v.detach().clone() for k, v in policy.state_dict().items()}
