@@ -114,6 +114,8 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
         scored.append(acting)
         if scoring is not None and scoring.observe(rewards, dones):  # every candidate scored: go on with the best
             agent.adopt_candidate(scoring)
+            if agent.use_sde:
+                agent.policy.reset_noise(n_envs)  # the chosen policy explores by exploration matrices of its own std
         owed -= dones & acting  # a mean-action episode ended: the env owes one fewer
         acting = np.where(dones, owed > 0, acting)  # the next episode acts by the mean action while the env owes one
         callback.update_locals(locals())

@@ -97,6 +97,30 @@ def test_each_candidate_acts_one_episode_by_its_mean_action_and_the_best_goes_on
         assert set(range(a, b)) <= imitable if j == chosen else not set(range(a, b)) & imitable
 
 
+def test_with_gsde_the_chosen_policy_explores_by_matrices_of_its_own_std(tiny):
+    """gSDE (use_sde): once the choice is made mid-collection, the exploration matrices are sampled again from the chosen
+    policy's std, not left as the policy before it sampled them until the next sde_sample_freq step."""
+    agent = MIAgent("MlpPolicy", "InvertedPendulum-v5", seed=0, real_candidates=2, use_sde=True, sde_sample_freq=-1, **tiny)
+    _, callback = agent._setup_learn(1000)
+    states = []
+    for log_std in (-2.0, -1.0, 0.0):  # the candidates' stds apart; the newest (the policy) is the last
+        agent.policy.log_std.data.fill_(log_std)
+        states.append({k: v.clone() for k, v in agent.policy.state_dict().items()})
+    agent.real_candidate_states = [{k: v.clone() for k, v in state.items()} for state in states]
+    samples, reset_noise = [], agent.policy.reset_noise
+
+    def recorded(n_envs: int = 1) -> None:
+        reset_noise(n_envs)
+        samples.append((agent.num_timesteps, float(agent.policy.log_std.detach().mean())))
+
+    agent.policy.reset_noise = recorded  # type: ignore[method-assign]
+    collect_real(agent, callback, 300)
+    chunk, chosen = agent.real_data.generations[-1], int(agent.logger.name_to_value["real/chosen_candidate"])
+    third_end = int(np.flatnonzero(chunk.steps_to_end.numpy() == 1)[2]) + 1  # the three candidates' episodes end here
+    assert samples[0] == (0, 0.0)  # the collection's start, by the policy (sde_sample_freq -1: never again)
+    assert samples[1:] == [(third_end, [-2.0, -1.0, 0.0][chosen])]
+
+
 def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(tiny, tmp_path):
     """Pendulum-v1 (200-step episodes), 600 real steps a generation, two copies kept a training: every collection after
     the first scores three candidates and queues the chosen one; with real_revert_last learn returns on the last choice,
