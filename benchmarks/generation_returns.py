@@ -12,7 +12,8 @@ that falls back and recovers between two budgets shows here::
 ``--checkpoints`` are paths without suffix of the ``.real.pkl`` files benchmarks/sample_efficiency.py writes beside
 its checkpoints; with ``--rows`` they are read from the rows an earlier ``--out`` wrote (the checkpoints need not be on
 disk any more). An episode counts for the generation it began in if it ended there, by a termination or at the
-env's time limit; episodes cut by the end of a generation are left out.
+env's time limit; episodes cut by the end of a generation are left out (a change of acting policy mid-episode, as
+``real_candidates`` makes on several envs, does not cut one).
 """
 
 import argparse
@@ -36,7 +37,11 @@ def generation_returns(data: RealTransitions, max_episode_steps: int | None) -> 
     for chunk in data.generations:
         if chunk.episode_starts is None:
             raise ValueError("these real transitions do not mark episode starts (saved by sb3-mi before 0.2.0)")
-        starts, ends = chunk.episode_starts.numpy(), (chunk.steps_to_end == 1).numpy()
+        starts, ends = chunk.episode_starts.numpy().astype(bool), (chunk.steps_to_end == 1).numpy()
+        # real_candidates on several envs: a stretch also ends mid-episode, where the acting policy changed; the episode
+        # goes on there (the next step is no episode start and begins where this one ended: the same env)
+        goes_on = ~starts[1:] & (chunk.next_obs[:-1] == chunk.obs[1:]).all(dim=-1).numpy()
+        ends[:-1] &= ~goes_on
         rewards, terminated = chunk.rewards.double().numpy(), chunk.terminated.numpy()
         returns, begin = [], None
         for t in range(len(chunk)):

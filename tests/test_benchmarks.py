@@ -281,6 +281,14 @@ def test_generation_returns_count_the_episodes_that_began_and_ended_in_a_generat
     data.append(chunk(1, [1, 0, 1, 0, 0], [0, 1, 0, 0, 1], [0, 1, 0, 0, 0]))
     assert generation_returns(data, max_episode_steps=3) == [[3.0 + 4.0 + 5.0], [10.0 + 20.0, 30.0 + 40.0 + 50.0]]
     assert generation_returns(data, max_episode_steps=None) == [[], [30.0]]
+    # real_candidates on several envs: the acting policy changes after step 1 of a 3-step episode (its stretch ends
+    # there, the state goes on), then a second env's block begins mid-episode (its first state another one)
+    obs, next_obs = th.tensor([[0.0], [1.0], [2.0], [7.0], [8.0]]), th.tensor([[1.0], [2.0], [3.0], [8.0], [9.0]])
+    ends = th.as_tensor(steps_to_end(np.array([0, 1, 1, 0, 1])))
+    changed = Generation(2, obs, th.zeros(5, 1), th.ones(5), next_obs, th.zeros(5, dtype=th.bool), ends,
+                         th.tensor([1, 0, 0, 0, 0], dtype=th.bool))  # fmt: skip
+    data.append(changed)
+    assert generation_returns(data, max_episode_steps=3)[-1] == [3.0]
 
 
 def test_generation_returns_replot_stored_rows_by_their_first_episodes(tmp_path, capsys):
