@@ -172,6 +172,12 @@ LEVERS: dict[str, str] = {
     # 4's policy from 2,278 to 978 (benchmarks/stochastic_policy.py), and the hopper's short early episodes make the
     # three mean-action episodes cheap
     "sde_4000_cand2_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 real_revert_last=True",
+    # The start ranked by the mean of its re-scores since it was chosen (real_candidates_average): on sde_4000_cand2_last's
+    # Hopper-v5 seed 1 one policy scored 1,182.5, 1,988.9 and 884.8 in three collections, and seed 0's 2,857.0 policy
+    # 1,389.7 once; HalfCheetah-v5's swing by up to 1,000 an episode (the seventeenth part)
+    "sde_4000_cand2_avg_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
+    "real_candidates_average=True real_revert_last=True",
+    "real_4000_cand2_avg_last": "n_real_steps=4000 real_candidates=2 real_candidates_average=True real_revert_last=True",
 }
 
 

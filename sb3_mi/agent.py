@@ -171,6 +171,10 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         policy the training began from, by one mean-action episode and goes on with the best, exploring (see
         :mod:`sb3_mi.candidates`; ``real/candidate_<j>_return``, ``real/chosen_candidate``, 0 the policy the training
         began from). The real env so decides how far to follow each dream training. 0: off
+    :param real_candidates_average: Not in the paper: with ``real_candidates``, the policy a training began from is
+        ranked by the mean of its scores in every collection since it was chosen (one a collection it stays on;
+        ``real/start_mean_return``), not the latest alone; the score that chose it, the best of several noisy ones, is
+        left out. False: the latest score alone
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -265,6 +269,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         real_revert_after_gain: bool = False,
         real_score_episodes: int = 0,
         real_candidates: int = 0,
+        real_candidates_average: bool = False,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -326,7 +331,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
             real_revert_tolerance, real_revert_shrink, real_revert_noise, real_revert_last, real_revert_after_gain
         )
         self.real_score_episodes = real_score_episodes
-        self._init_real_candidates(real_candidates)
+        self._init_real_candidates(real_candidates, real_candidates_average)
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

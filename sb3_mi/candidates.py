@@ -6,7 +6,8 @@ one the policy it ends on). The next real collection scores each of them, and th
 one episode of its mean action, and goes on with the best: the rest of the collection explores with it, it is queued
 (Algorithm 1, line 5) and the next dream training starts from it. The real env so picks how far to follow the dream
 each generation, the policy a training began from scored again beside its successors (no stale or lucky score
-stands as a bar). The episodes of the candidates not chosen teach the L2 term and give the dream its start states but
+stands as a bar; with ``real_candidates_average`` that start is scored by the mean of its re-scores since it was chosen,
+not the latest alone). The episodes of the candidates not chosen teach the L2 term and give the dream its start states but
 no real segments of the model imitation, whose synthetic rollouts are those of the queued policy.
 """
 
@@ -40,10 +41,12 @@ class CandidateScoring:
 
     :param modules: The candidates as policies (the one the training began from first, the newest last)
     :param n_envs: Number of real envs
+    :param start_scores: ``real_candidates_average``: the scores of the first candidate in the earlier collections since
+        it was chosen, averaged with this collection's (empty: this collection's alone)
     """
 
-    def __init__(self, modules: Sequence[ActorCriticPolicy], n_envs: int) -> None:
-        self.modules = modules
+    def __init__(self, modules: Sequence[ActorCriticPolicy], n_envs: int, start_scores: Sequence[float] = ()) -> None:
+        self.modules, self.start_scores = modules, list(start_scores)
         self.pending = deque(range(len(modules)))  # candidates still to begin their episode
         self.acting = np.full(n_envs, -1)  # the candidate acting by its mean action in each env (-1: the agent's policy)
         self.returns = np.zeros(n_envs)
@@ -84,10 +87,18 @@ class CandidateScoring:
             return True
         return False
 
+    def ranking(self) -> dict[int, float]:
+        """:return: The scores the choice compares: this collection's, the first candidate's averaged with ``start_scores``"""
+        ranked = dict(self.scores)
+        if 0 in ranked and self.start_scores:
+            ranked[0] = float(np.mean([*self.start_scores, ranked[0]]))
+        return ranked
+
     def choose(self) -> int:
-        """:return: The best scored candidate (ties to the newer; none scored: the newest), now the current one"""
+        """:return: The best ranked candidate (ties to the newer; none scored: the newest), now the current one"""
         self.acting[:] = -1  # a collection that ends mid-episode leaves that candidate unscored
-        self.chosen = self.current = max(self.scores, key=lambda j: (self.scores[j], j)) if self.scores else self.current
+        ranked = self.ranking()
+        self.chosen = self.current = max(ranked, key=lambda j: (ranked[j], j)) if ranked else self.current
         return self.chosen
 
 
@@ -96,15 +107,19 @@ class MICandidates(BaseAlgorithm):
 
     policy: ActorCriticPolicy
     real_candidates: int
+    real_candidates_average: bool
     real_candidate_states: list[dict[str, th.Tensor]]
     real_candidates_kept: int
+    real_start_scores: list[float]
 
     def _load_policy(self, state: dict[str, th.Tensor]) -> None:
         raise NotImplementedError  # MIDreamLearning's
 
-    def _init_real_candidates(self, n_candidates: int) -> None:
-        """``real_candidates`` and its state: the candidates kept (their parameters), the marks they were kept at."""
+    def _init_real_candidates(self, n_candidates: int, average: bool) -> None:
+        """``real_candidates`` and its state: the candidates kept (their parameters), the marks they were kept at, the
+        re-scores of the policy chosen last (``real_candidates_average``)."""
         self.real_candidates, self.real_candidate_states, self.real_candidates_kept = n_candidates, [], 0
+        self.real_candidates_average, self.real_start_scores = average, []
 
     def keep_candidate(self, iteration: int, n_iterations: int) -> None:
         """
@@ -130,7 +145,7 @@ class MICandidates(BaseAlgorithm):
             module.load_state_dict(state)
             module.set_training_mode(False)
             modules.append(module)
-        return CandidateScoring(modules, n_envs)
+        return CandidateScoring(modules, n_envs, self.real_start_scores if self.real_candidates_average else ())
 
     def adopt_candidate(self, scoring: CandidateScoring) -> None:
         """Load the chosen candidate into the policy (in place; the newest, the policy itself, is left untouched)."""
@@ -146,6 +161,13 @@ class MICandidates(BaseAlgorithm):
             self.logger.record("real/chosen_candidate", scoring.chosen)
             if scoring.chosen in scoring.scores:
                 self.logger.record("real/chosen_return", scoring.scores[scoring.chosen])
+            if self.real_candidates_average:
+                if 0 in scoring.scores:
+                    self.logger.record("real/start_mean_return", scoring.ranking()[0])
+                if scoring.chosen != 0:  # a new start: the score that chose it, the best of several, is left out
+                    self.real_start_scores = []
+                elif 0 in scoring.scores:
+                    self.real_start_scores.append(scoring.scores[0])
         if self.real_candidates:
             self.real_candidate_states = [policy_state(self.policy)]
             self.real_candidates_kept = 0

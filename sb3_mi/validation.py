@@ -77,6 +77,11 @@ def validate_revert_settings(agent: Any) -> None:
             "real_revert_last ends learn on the real check of real_revert_tolerance or real_candidates: set one of them "
             "(real_revert_tolerance=0.1, real_candidates=2, ...) or real_revert_last=False"
         )
+    if agent.real_candidates_average and not agent.real_candidates:
+        raise ValueError(
+            "real_candidates_average ranks the start among real_candidates' copies: set real_candidates (2, ...) or "
+            "real_candidates_average=False"
+        )
     if agent.real_candidates:
         for name, off in (("real_revert_tolerance", None), ("real_score_episodes", 0), ("policy_reset_every", 0)):
             if getattr(agent, name) != off:

@@ -38,6 +38,31 @@ def test_the_best_score_is_chosen_ties_to_the_newer_and_none_scored_keeps_the_ne
     assert CandidateScoring([None, None], n_envs=2).choose() == 1  # type: ignore[list-item]
 
 
+def test_with_real_candidates_average_the_start_is_ranked_by_its_re_scores_since_it_was_chosen(tiny):
+    """real_candidates_average: the start's scores of the collections it stayed on are averaged with this one's; the score
+    that chose a policy is left out, so a new start begins with none."""
+    scoring = CandidateScoring([None, None, None], n_envs=1, start_scores=[50.0])  # type: ignore[list-item]
+    scoring.scores = {0: 100.0, 1: 90.0, 2: 80.0}
+    assert scoring.ranking() == {0: 75.0, 1: 90.0, 2: 80.0} and scoring.choose() == 1
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, real_candidates=2, real_candidates_average=True, **tiny)
+    agent.set_logger(Logger(None, []))
+
+    def collection(scores: dict[int, float]) -> CandidateScoring:
+        scoring = CandidateScoring([None, None, None], 1, agent.real_start_scores)  # type: ignore[list-item]
+        scoring.scores = scores
+        scoring.choose()
+        agent.end_candidates(scoring)
+        return scoring
+
+    assert collection({0: -500.0, 1: -300.0, 2: -400.0}).chosen == 1 and agent.real_start_scores == []
+    assert collection({0: -200.0, 1: -250.0, 2: -260.0}).chosen == 0 and agent.real_start_scores == [-200.0]
+    assert agent.logger.name_to_value["real/start_mean_return"] == -200.0
+    assert collection({0: -300.0, 1: -240.0, 2: -260.0}).chosen == 1  # -250 against -240: the start's mean loses
+    assert agent.logger.name_to_value["real/start_mean_return"] == -250.0 and agent.real_start_scores == []
+    assert collection({0: -100.0, 1: -120.0, 2: -150.0}).chosen == 0 and agent.real_start_scores == [-100.0]
+    assert collection({1: -120.0, 2: -150.0}).chosen == 1  # the start unscored (a collection cut short): the rest
+
+
 def test_only_imitable_steps_start_real_segments_and_a_change_of_policy_ends_a_stretch():
     """One env, 6 steps, no episode end: steps 2-4 are the queued policy's. Real segments start there only, and the
     stretch of consecutive transitions ends at step 4 (step 5 is another policy's), so no segment crosses into it."""
@@ -121,13 +146,15 @@ def test_with_gsde_the_chosen_policy_explores_by_matrices_of_its_own_std(tiny):
     assert samples[1:] == [(third_end, [-2.0, -1.0, 0.0][chosen])]
 
 
-def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(tiny, tmp_path):
+@pytest.mark.parametrize("average", [False, True])
+def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(tiny, tmp_path, average):
     """Pendulum-v1 (200-step episodes), 600 real steps a generation, two copies kept a training: every collection after
     the first scores three candidates and queues the chosen one; with real_revert_last learn returns on the last choice,
-    and a save keeps the candidates."""
+    and a save keeps the candidates (and, with real_candidates_average, the start's re-scores)."""
     agent = MIAgent(
-        "MlpPolicy", "Pendulum-v1", seed=0, real_candidates=2, real_revert_last=True, **{**tiny, "n_real_steps": 600}
-    )
+        "MlpPolicy", "Pendulum-v1", seed=0, real_candidates=2, real_revert_last=True, real_candidates_average=average,
+        **{**tiny, "n_real_steps": 600},
+    )  # fmt: skip
     recorder = Recorder()
     agent.set_logger(Logger(None, [recorder]))
     for budget in (600, 1200, 1800):
@@ -145,6 +172,7 @@ def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(t
     agent.save(tmp_path / "mi.zip")
     loaded = MIAgent.load(tmp_path / "mi.zip")
     assert loaded.real_candidates == 2 and len(loaded.real_candidate_states) == 1
+    assert loaded.real_candidates_average == average and loaded.real_start_scores == agent.real_start_scores
     for name, value in loaded.real_candidate_states[0].items():
         assert th.equal(value, agent.real_candidate_states[0][name]), name
 
