@@ -15,7 +15,9 @@ SAC defaults, for the v5 ids it does not list), an off-policy learner, as MBPO t
 dream_horizon=5`` its short branches from real states, the Q-function bootstrapping at the cut).
 ``--project on`` / ``off`` sets the dream's ``project_states`` (default: as saved).
 ``--hyperparams fresh.gamma=0.9 zoo.use_sde=False`` changes a new policy's keywords (``key=value``: every new one;
-``sac.gradient_steps=4``: SAC's updates per step of the dream's envs).
+``sac.gradient_steps=4``: SAC's updates per step of the dream's envs); ``own.target_kl=0.002`` sets an attribute of the
+agent's own inner TRPO (its trust region, ``n_critic_updates``, ``cg_max_steps``, ...) before it goes on (by
+its prefix only).
 ``--dream dream_horizon=1000 dream_initial_fraction=1.0`` changes the dream itself, for every policy: MIAgent keywords
 that build it (its starts and length, ``disagreement_penalty``, ``disagreement_halt``, ``clip_terminates``, ...), given
 to ``MIAgent.load``. A frozen model screens what the dream asks of a policy in minutes, where a lever run takes hours::
@@ -62,11 +64,16 @@ def set_projection(agent: MIAgent, env_id: str, project: str) -> None:
 def make_policy(agent: MIAgent, kind: str, env_id: str, seed: int, overrides: dict[str, Any]) -> tuple[BaseAlgorithm, VecEnv]:
     """
     :param kind: own, fresh, zoo or sac (see the module's docstring)
-    :param overrides: Keywords of a new policy (fresh, zoo: TRPO's; sac: SAC's) replacing its settings
+    :param overrides: Keywords of a new policy (fresh, zoo: TRPO's; sac: SAC's) replacing its settings; own: attributes
+        of the agent's inner TRPO set before it goes on
     :return: The model to train in the agent's dream, and the env to evaluate it on (a VecNormalize for a zoo entry
         that normalises)
     """
     if kind == "own":
+        for key, value in overrides.items():
+            if not hasattr(agent.trpo, key):
+                raise SystemExit(f"own.{key}: the agent's inner TRPO has no attribute {key!r} (see MITRPO / sb3-contrib TRPO)")
+            setattr(agent.trpo, key, value)
         return agent.trpo, load_hyperparams(env_id, "mi").make_env(eval_env=True)
     dream = agent.dream_env
     if kind == "fresh":
@@ -92,11 +99,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=300_000, help="dream steps of training per policy")
     parser.add_argument("--every", type=int, default=50_000, help="dream steps between real evaluations")
     parser.add_argument("--n-eval-episodes", type=int, default=10)
-    parser.add_argument("--hyperparams", nargs="+", default=[], metavar="[POLICY.]KEY=VALUE", help="a new policy's keywords")
+    parser.add_argument("--hyperparams", nargs="+", default=[], metavar="[POLICY.]KEY=VALUE", help="a policy's keywords")
     parser.add_argument("--dream", nargs="+", default=[], metavar="KEY=VALUE", help="MIAgent keywords of the dream")
     parser.add_argument("--plot", help="PNG of the real return against dream steps of every row of --out for --checkpoint")
     args = parser.parse_args()
-    overrides = parse_overrides(args.hyperparams, ["fresh", "zoo", "sac"])
+    overrides = parse_overrides(args.hyperparams, ["fresh", "zoo", "sac"])  # own: only by its prefix
     parsed = parse_overrides(args.dream, ["mi"])
     if set(parsed) != {"mi"}:  # a "policy." prefix belongs to --hyperparams
         raise SystemExit(f"--dream takes key=value (MIAgent keywords, for every policy), got {' '.join(args.dream)}")

@@ -102,9 +102,11 @@ def test_dream_policy(tmp_path):
     out = tmp_path / "policy.jsonl"
     args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "Pendulum-v1", "--project", "on", "--n-eval-episodes", "1"]
     png = tmp_path / "policy.png"
+    args += ["--hyperparams", "own.target_kl=0.005"]  # the own inner TRPO's trust region; the new policies keep theirs
     run("dream_policy.py", *args, "--steps", "64", "--every", "32", "--out", str(out), "--plot", str(png), cwd=tmp_path)
     rows = [json.loads(line) for line in out.read_text().splitlines()]
     assert [row["policy"] for row in rows] == ["own", "fresh", "zoo"] and all(row["project_states"] for row in rows)
+    assert [row["hyperparams"] for row in rows] == [{"target_kl": 0.005}, {}, {}]
     assert png.stat().st_size > 1000
     assert [len(row["curve"]) for row in rows] == [3, 2, 2]  # own: also its return as saved
     for row in rows:  # Pendulum's reward is at most 0 a step, and at least -16.3 (200 steps an episode)
@@ -127,6 +129,9 @@ def test_dream_policy_in_another_dream(tmp_path):
     typo = [sys.executable, str(ROOT / "benchmarks" / "dream_policy.py"), *args[:-1], "dream_horizn=8"]
     result = subprocess.run(typo, cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert result.returncode != 0 and "not MIAgent keywords: dream_horizn" in result.stderr
+    typo = [sys.executable, str(ROOT / "benchmarks" / "dream_policy.py"), *args[:4], "--policies", "own"]
+    result = subprocess.run([*typo, "--hyperparams", "own.target_kll=0.1"], cwd=tmp_path, capture_output=True, text=True)
+    assert result.returncode != 0 and "has no attribute 'target_kll'" in result.stderr
 
 
 def test_gradient_noise(tmp_path):
