@@ -174,7 +174,7 @@ def test_every_mi_entry_builds_an_agent(env_id: str, tmp_path: Path, monkeypatch
     assert model.env_id == env_id  # so the dream uses the env's registered reward and termination functions
     if env_id == "Ant-v5":
         assert model.observation_space.shape == (27,)  # contact forces off, as in the v4 TRPO/PPO entries
-    for key in TABLE_KEYS:
+    for key in set(entry) - {"n_timesteps", "policy", "env_kwargs"}:  # the table's keys and every departure beside them
         assert getattr(model, key) == entry[key], key
     column = CHOSEN_COLUMNS.get(env_id, env_id)  # the paper's column this entry takes
     if column in PAPER_TABLE:

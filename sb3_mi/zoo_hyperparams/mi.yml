@@ -77,6 +77,18 @@ InvertedPendulum-v5:
   model_batch_size: 13
   dream_horizon: 1000
 
+# n_real_steps 4000, use_sde with sde_sample_freq 64, real_candidates 2 and real_revert_last (sb3-mi 0.4.0; none in the
+# paper, which does not say how many real steps a generation takes; MIAgent's defaults are 1000, False, 0 and False):
+# 4,000 real steps a generation (SLBO collects 10,000 a stage), gSDE exploration (one noise matrix per 64 steps), and the
+# real env choosing how far to follow each dream training: the next collection scores the policy the training began
+# from and its copies after half and after all of the training's TRPO iterations by one mean-action episode each and
+# goes on with the best; the last collection of the budget only chooses. Why: once Hopper's policy hops, a dream
+# training breaks it in the real env (from a hopping 100k policy, 2,292 -> 900-1,400 real after 40-100 TRPO iterations,
+# docs/BENCHMARKS.md nineteenth part), and without the choice the run ends on such a training. Measured (code 8c82843, AMD
+# EPYC, 6 seeds): 249 / 343 / 453 / 1,261 / 2,049 at 10k / 20k / 30k / 50k / 100k real steps, against the zoo's PPO 816
+# / 992 / 751 at 20k / 50k / 100k (Welch p 0.11 under it at 20k, 0.53 at 50k, 0.02 above it at 100k) and TRPO 250 / 869
+# / 1,768 (p 0.02, 0.42, 0.75); the table's settings alone at 1,000 real steps a generation 414 at 20k and 439 at 30k (2
+# seeds, never run further: ~3 hours a 100k run, against ~80 minutes here). See docs/BENCHMARKS.md.
 Hopper-v5:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
@@ -86,6 +98,11 @@ Hopper-v5:
   n_policy: 10
   horizon: 10
   ent_coef: !!float 1e-3
+  n_real_steps: 4000
+  use_sde: true
+  sde_sample_freq: 64
+  real_candidates: 2
+  real_revert_last: true
 
 # Walker2d-v5 is not a column of the paper's table: this entry is Hopper's column unchanged (N 10, eta 10, n_transition
 # 100, n_policy 10, horizon 10, entropy 1e-3), the closest task in the table (a planar walker with the same reward terms
