@@ -7,7 +7,10 @@ lever make the dream tell the truth?), and a table per env of each lever against
     python benchmarks/lever_screen.py --envs HalfCheetah-v5 Hopper-v5 --report --plot docs
 
 A lever is a set of MIAgent keywords (``key=value``, as ``--hyperparams`` takes them) laid over the env's mi.yml
-entry; ``--levers`` picks some, ``LEVERS`` lists them with where each comes from. Rows go to
+entry; ``--levers`` picks some, ``LEVERS`` lists them with where each comes from. When an entry changes, the levers
+over it change with it: Hopper-v5's entry took ``sde_4000_cand2_last``'s keys in the thirty-third session, so the
+Hopper rows of ``entry`` and the other levers before it are over the old entry (each row holds its hyperparameters,
+and a run whose hyperparameters differ from its file's rows is refused: give it another ``--out-dir``). Rows go to
 ``<out-dir>/<env>/<lever>.jsonl`` (the rows of ``benchmarks/sample_efficiency.py``), checkpoints to
 ``<out-dir>/<env>/ckpt/<lever>/``, each run's per-generation tensorboard logs to ``<out-dir>/tb/<lever>/<env>/``, dream
 gaps to ``<out-dir>/dream_gap.jsonl``. Every run resumes where it stopped

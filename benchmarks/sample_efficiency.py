@@ -165,9 +165,13 @@ def run_seed(
     zoo_algo, variant = VARIANTS.get(algo, (algo, {}))
     config = load_zoo_config(zoo_algo, env_id, {**variant, **(overrides or {})})
     name = f"{algo} seed {seed}"
-    done = {int(r["budget"]): r for r in load_rows(out) if (r["env"], r["algo"], int(r["seed"])) == (env_id, algo, seed)}
-    if any(r["hyperparameters"] != config.hyperparams for r in done.values()):
-        raise SystemExit(f"{out} has rows of {env_id} {name} with other hyperparameters: use another --out")
+    rows = [r for r in load_rows(out) if (r["env"], r["algo"]) == (env_id, algo)]
+    if any(r["hyperparameters"] != config.hyperparams for r in rows):  # any seed: a file's rows are one configuration
+        raise SystemExit(
+            f"{out} has rows of {env_id} {algo} with other hyperparameters than {name}'s (mi.yml's entry or the overrides"
+            " changed since they ran): use another --out (lever_screen.py: another --out-dir)"
+        )
+    done = {int(r["budget"]): r for r in rows if int(r["seed"]) == seed}
     budgets = sorted(set(budgets))
     todo = [b for b in budgets if b not in done]
     if not todo:

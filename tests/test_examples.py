@@ -99,6 +99,22 @@ def test_sample_efficiency_resumes(tmp_path):
     assert "skipped" in stdout and out.read_text().splitlines() == second
     stdout = run("benchmarks/sample_efficiency.py", *common, "--table-only", cwd=tmp_path)
     assert "| mi | " in stdout and "600" in stdout
+    # Another seed with other settings would mix two configurations in one file's table: refused before it runs
+    script = str(ROOT / "benchmarks" / "sample_efficiency.py")
+    other = [
+        *common[:2],
+        "--seeds",
+        "1",
+        *common[4:],
+        "--algos",
+        "mi",
+        "--budgets",
+        "200",
+        "--hyperparams",
+        "mi.n_transition=3",
+    ]
+    result = subprocess.run([sys.executable, script, *other], cwd=tmp_path, capture_output=True, text=True, timeout=240)
+    assert result.returncode != 0 and "with other hyperparameters" in result.stderr and out.read_text().splitlines() == second
 
 
 def test_sample_efficiency_locks_its_checkpoint(tmp_path, capsys):
