@@ -33,7 +33,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from dream_gap import checkpoint_parser, load_checkpoint
-from report import append_row, load_rows
+from report import append_row, load_rows, plot_row_curves
 from sample_efficiency import parse_overrides
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
@@ -143,26 +143,15 @@ def main() -> None:
 
 def plot(rows: list[dict[str, Any]], path: str) -> None:
     """Draw each row's curve (real return against dream steps), labelled by its policy, keywords and dream."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     if not rows:
         raise SystemExit("no rows of this checkpoint to plot: run some --policies first (or check --out)")
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    for row in rows:
-        extras = [f"{k}={v}" for k, v in {**row.get("hyperparams", {}), **row.get("dream", {})}.items()]
-        steps, real = zip(*((p["dream_steps"], p["real"]) for p in row["curve"]), strict=True)
-        ax.plot(steps, real, marker="o", label=" ".join([row["policy"], *extras]))
-    ax.set(xlabel="dream steps in the frozen model", ylabel="real return (deterministic)")
+    labels = [
+        " ".join([row["policy"], *(f"{k}={v}" for k, v in {**row.get("hyperparams", {}), **row.get("dream", {})}.items())])
+        for row in rows
+    ]
     first, name = rows[0], Path(rows[0]["checkpoint"]).name
-    ax.set_title(f"{first['env']}: policies in the frozen dream of {name} ({first['real_steps']:,} real steps)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    print(f"wrote {path}")
+    title = f"{first['env']}: policies in the frozen dream of {name} ({first['real_steps']:,} real steps)"
+    plot_row_curves(rows, path, "dream_steps", labels, "dream steps in the frozen model", title)
 
 
 if __name__ == "__main__":

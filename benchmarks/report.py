@@ -262,3 +262,27 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def plot_row_curves(rows: list[dict[str, Any]], path: str, x_key: str, labels: list[str], xlabel: str, title: str) -> None:
+    """
+    Draw each row's ``curve`` (its points' real return against ``x_key``) as one line: the checkpoint-reading
+    benchmarks' figure (``dream_policy.py``, ``dream_training.py``).
+
+    :param labels: Each row's legend label
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for row, label in zip(rows, labels, strict=True):
+        x, real = zip(*((p[x_key], p["real"]) for p in row["curve"]), strict=True)
+        ax.plot(x, real, marker="o", label=label)
+    ax.set(xlabel=xlabel, ylabel="real return (deterministic)", title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
