@@ -81,7 +81,9 @@ def main() -> None:
     parser = checkpoint_parser(__doc__, "benchmarks/results/dream_training.jsonl")
     parser.add_argument("--every", type=int, default=10, help="TRPO iterations between two copies")
     parser.add_argument("--n-eval-episodes", type=int, default=5)
-    parser.add_argument("--train-seeds", nargs="+", default=["none"], help="one training each (none: the saved draws)")
+    parser.add_argument(
+        "--train-seeds", nargs="*", default=["none"], help="one training each (none: the saved draws; no seed: only --plot)"
+    )
     parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="MIAgent attributes")
     parser.add_argument("--trpo", nargs="+", default=[], metavar="KEY=VALUE", help="attributes of the inner TRPO")
     parser.add_argument("--no-epoch-resets", action="store_true", help="reset the dream at the training's start only")

@@ -151,6 +151,9 @@ def test_dream_training_keeps_copies_along_one_training_and_scores_each(tmp_path
     typo = [sys.executable, str(ROOT / "benchmarks" / "dream_training.py"), *args[:4], "--trpo", "target_kll=0.1"]
     result = subprocess.run(typo, cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert result.returncode != 0 and "the inner TRPO has no attribute 'target_kll'" in result.stderr
+    png.unlink()
+    run("dream_training.py", *args[:4], "--train-seeds", "--out", str(out), "--plot", str(png), cwd=tmp_path)  # only the plot
+    assert png.stat().st_size > 1000 and len(out.read_text().splitlines()) == 2
 
 
 def test_gradient_noise(tmp_path):
