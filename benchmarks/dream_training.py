@@ -121,7 +121,7 @@ def plot(rows: list[dict[str, Any]], path: str) -> None:
         extras = [f"{k}={v}" for k, v in {**row["set"], **row["trpo"]}.items()] + (
             [] if row["epoch_resets"] else ["no resets"]
         )
-        labels.append(" ".join([*(extras or ["as saved"]), f"(seed {row['train_seed']})"]))
+        labels.append(" ".join([*(extras or ["the loop as saved"]), f"(seed {row['train_seed']})"]))
     first = rows[0]
     title = f"{first['env']}: one dream training from {Path(first['checkpoint']).name} ({first['real_steps']:,} real steps)"
     plot_row_curves(rows, path, "iterations", labels, "TRPO iterations of the dream training", title)
