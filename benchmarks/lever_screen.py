@@ -181,6 +181,12 @@ LEVERS: dict[str, str] = {
     "sde_4000_cand2_avg_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
     "real_candidates_average=True real_revert_last=True",
     "real_4000_cand2_avg_last": "n_real_steps=4000 real_candidates=2 real_candidates_average=True real_revert_last=True",
+    # sde_4000_cand2_last with the copies after 10 and 100 of a training's 100 TRPO iterations, not 50 and 100
+    # (real_candidate_spacing geometric): one more dream training from a hopping policy (benchmarks/dream_training.py)
+    # gained on it after 10-20 iterations in four of ten trainings and broke it within 10-40, so the loop's middle copy
+    # comes too late (the nineteenth part). On Hopper-v5 this is the entry with the one key
+    "sde_4000_cand2geo_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
+    "real_candidate_spacing=geometric real_revert_last=True",
 }
 
 

@@ -175,6 +175,10 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         ranked by the mean of its scores in every collection since it was chosen (one a collection it stays on;
         ``real/start_mean_return``), not the latest alone; the score that chose it, the best of several noisy ones, is
         left out. False: the latest score alone
+    :param real_candidate_spacing: Not in the paper: where ``real_candidates``' copies are kept in a training of ``n``
+        TRPO iterations: ``"even"`` (copy j of k after j * n / k iterations) or ``"geometric"`` (after n ** (j / k):
+        2 of 100 after 10 and 100), most of them early, where a hopping policy's dream training still gains before
+        it breaks it
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -270,6 +274,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         real_score_episodes: int = 0,
         real_candidates: int = 0,
         real_candidates_average: bool = False,
+        real_candidate_spacing: str = "even",
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -331,7 +336,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
             real_revert_tolerance, real_revert_shrink, real_revert_noise, real_revert_last, real_revert_after_gain
         )
         self.real_score_episodes = real_score_episodes
-        self._init_real_candidates(real_candidates, real_candidates_average)
+        self._init_real_candidates(real_candidates, real_candidates_average, real_candidate_spacing)
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

@@ -2,7 +2,8 @@
 ``real_candidates`` (not in the paper): the real env chooses among policies along the dream's last training.
 
 A generation's dream training keeps ``real_candidates`` copies of the policy at evenly spaced TRPO iterations (the last
-one the policy it ends on). The next real collection scores each of them, and the policy that training began from, by
+one the policy it ends on; with ``real_candidate_spacing="geometric"`` geometrically spaced, most of them early). The
+next real collection scores each of them, and the policy that training began from, by
 one episode of its mean action, and goes on with the best: the rest of the collection explores with it, it is queued
 (Algorithm 1, line 5) and the next dream training starts from it. The real env so picks how far to follow the dream
 each generation, the policy a training began from scored again beside its successors (no stale or lucky score
@@ -22,14 +23,20 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from sb3_mi.policies import policy_like, policy_state
 
 
-def candidate_marks(n_iterations: int, n_candidates: int) -> list[int]:
+def candidate_marks(n_iterations: int, n_candidates: int, spacing: str = "even") -> list[int]:
     """
     :param n_iterations: TRPO iterations of a generation's dream training
     :param n_candidates: ``real_candidates``
-    :return: The iterations after which a candidate is kept, evenly spaced, the last one ``n_iterations`` (fewer than
-        ``n_candidates`` where the training has fewer iterations)
+    :param spacing: ``real_candidate_spacing``: ``"even"``, mark j of k at j / k of the training; ``"geometric"``, at
+        ``n_iterations ** (j / k)`` (2 of 100 iterations: after 10 and 100), where a hopping policy's dream training
+        still gains before it breaks it (the lever screen's nineteenth part)
+    :return: The iterations after which a candidate is kept, the last one ``n_iterations`` (fewer than ``n_candidates``
+        where the training has fewer iterations)
     """
-    return sorted({max(1, round(j * n_iterations / n_candidates)) for j in range(1, n_candidates + 1)})
+    steps = range(1, n_candidates + 1)
+    if spacing == "geometric":
+        return sorted({max(1, round(n_iterations ** (j / n_candidates))) for j in steps})
+    return sorted({max(1, round(j * n_iterations / n_candidates)) for j in steps})
 
 
 class CandidateScoring:
@@ -108,6 +115,7 @@ class MICandidates(BaseAlgorithm):
     policy: ActorCriticPolicy
     real_candidates: int
     real_candidates_average: bool
+    real_candidate_spacing: str
     real_candidate_states: list[dict[str, th.Tensor]]
     real_candidates_kept: int
     real_start_scores: list[float]
@@ -115,10 +123,11 @@ class MICandidates(BaseAlgorithm):
     def _load_policy(self, state: dict[str, th.Tensor]) -> None:
         raise NotImplementedError  # MIDreamLearning's
 
-    def _init_real_candidates(self, n_candidates: int, average: bool) -> None:
+    def _init_real_candidates(self, n_candidates: int, average: bool, spacing: str) -> None:
         """``real_candidates`` and its state: the candidates kept (their parameters), the marks they were kept at, the
         re-scores of the policy chosen last (``real_candidates_average``)."""
         self.real_candidates, self.real_candidate_states, self.real_candidates_kept = n_candidates, [], 0
+        self.real_candidate_spacing = spacing
         self.real_candidates_average, self.real_start_scores = average, []
 
     def keep_candidate(self, iteration: int, n_iterations: int) -> None:
@@ -130,7 +139,8 @@ class MICandidates(BaseAlgorithm):
         """
         if not self.real_candidates or not self.real_candidate_states or iteration == 0:
             return
-        due = sum(mark <= iteration for mark in candidate_marks(n_iterations, self.real_candidates))
+        marks = candidate_marks(n_iterations, self.real_candidates, self.real_candidate_spacing)
+        due = sum(mark <= iteration for mark in marks)
         if due > self.real_candidates_kept:
             self.real_candidate_states.append(policy_state(self.policy))
             self.real_candidates_kept = due

@@ -82,6 +82,10 @@ def validate_revert_settings(agent: Any) -> None:
             "real_candidates_average ranks the start among real_candidates' copies: set real_candidates (2, ...) or "
             "real_candidates_average=False"
         )
+    if agent.real_candidate_spacing not in ("even", "geometric"):
+        raise ValueError(
+            f"real_candidate_spacing must be 'even' or 'geometric' (most copies early), got {agent.real_candidate_spacing!r}"
+        )
     if agent.real_candidates:
         for name, off in (("real_revert_tolerance", None), ("real_score_episodes", 0), ("policy_reset_every", 0)):
             if getattr(agent, name) != off:

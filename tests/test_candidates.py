@@ -31,6 +31,13 @@ def test_candidate_marks_are_evenly_spaced_and_end_on_the_training():
     assert candidate_marks(2, 5) == [1, 2]  # fewer iterations than candidates: one copy an iteration
 
 
+def test_geometric_candidate_marks_are_early_and_end_on_the_training():
+    assert candidate_marks(100, 2, "geometric") == [10, 100]  # 100 ** (1/2), 100 ** (2/2)
+    assert candidate_marks(100, 3, "geometric") == [5, 22, 100]  # 4.64, 21.5, 100
+    assert candidate_marks(40, 1, "geometric") == [40]
+    assert candidate_marks(2, 5, "geometric") == [1, 2]
+
+
 def test_the_best_score_is_chosen_ties_to_the_newer_and_none_scored_keeps_the_newest():
     scoring = CandidateScoring([None, None, None], n_envs=1)  # type: ignore[list-item]  # no candidate acts here
     scoring.scores = {0: 5.0, 1: 5.0, 2: 3.0}

@@ -61,6 +61,7 @@ def test_vec_normalize_obs_is_refused():
         (dict(real_candidates=2, real_score_episodes=1), "real_score_episodes=0 or real_candidates=0"),
         (dict(real_candidates=2, policy_reset_every=2), "policy_reset_every=0 or real_candidates=0"),
         (dict(real_candidates_average=True), "set real_candidates"),
+        (dict(real_candidates=2, real_candidate_spacing="log"), "'even' or 'geometric'"),
         (dict(real_revert_after_gain=True), "set real_revert_tolerance"),
     ],
 )
