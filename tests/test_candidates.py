@@ -38,6 +38,19 @@ def test_geometric_candidate_marks_are_early_and_end_on_the_training():
     assert candidate_marks(2, 5, "geometric") == [1, 2]
 
 
+@pytest.mark.parametrize("spacing, kept", [("even", [50, 100]), ("geometric", [10, 100])])
+def test_a_training_keeps_its_copies_at_the_marks_of_its_spacing(tiny, spacing, kept):
+    """A 100-iteration training (the callback calls keep_candidate after each): the copies are the policy as it was
+    after the marks' iterations, after the training's start."""
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, real_candidates=2, real_candidate_spacing=spacing, **tiny)
+    agent.end_candidates(None)  # a collection's end: the policy is the next training's start
+    for iteration in range(1, 101):
+        agent.policy.action_net.bias.data.fill_(float(iteration))
+        agent.keep_candidate(iteration, 100)
+    biases = [float(state["action_net.bias"][0]) for state in agent.real_candidate_states[1:]]
+    assert len(agent.real_candidate_states) == 3 and biases == kept
+
+
 def test_the_best_score_is_chosen_ties_to_the_newer_and_none_scored_keeps_the_newest():
     scoring = CandidateScoring([None, None, None], n_envs=1)  # type: ignore[list-item]  # no candidate acts here
     scoring.scores = {0: 5.0, 1: 5.0, 2: 3.0}
@@ -157,10 +170,11 @@ def test_with_gsde_the_chosen_policy_explores_by_matrices_of_its_own_std(tiny):
 def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(tiny, tmp_path, average):
     """Pendulum-v1 (200-step episodes), 600 real steps a generation, two copies kept a training: every collection after
     the first scores three candidates and queues the chosen one; with real_revert_last learn returns on the last choice,
-    and a save keeps the candidates (and, with real_candidates_average, the start's re-scores)."""
+    and a save keeps the candidates (and, with real_candidates_average, the start's re-scores; the spacing)."""
+    spacing = "geometric" if average else "even"
     agent = MIAgent(
         "MlpPolicy", "Pendulum-v1", seed=0, real_candidates=2, real_revert_last=True, real_candidates_average=average,
-        **{**tiny, "n_real_steps": 600},
+        real_candidate_spacing=spacing, **{**tiny, "n_real_steps": 600},
     )  # fmt: skip
     recorder = Recorder()
     agent.set_logger(Logger(None, [recorder]))
@@ -180,6 +194,7 @@ def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(t
     loaded = MIAgent.load(tmp_path / "mi.zip")
     assert loaded.real_candidates == 2 and len(loaded.real_candidate_states) == 1
     assert loaded.real_candidates_average == average and loaded.real_start_scores == agent.real_start_scores
+    assert loaded.real_candidate_spacing == spacing
     for name, value in loaded.real_candidate_states[0].items():
         assert th.equal(value, agent.real_candidate_states[0][name]), name
 
