@@ -12,7 +12,10 @@ the policy the training began from first, is evaluated by ``--n-eval-episodes`` 
 ``--set key=value``: MIAgent attributes before the training (``n_transition=0 n_l2_steps=0``: the model stays as
 saved, the training is TRPO's alone; ``n_epochs``, ``n_policy``, ...). ``--trpo key=value``: attributes of the agent's
 inner TRPO (``target_kl``, ``n_critic_updates``, ...). ``--no-epoch-resets``: the dream is reset only at the training's
-start, not at each epoch's. ``--train-seeds``: each a training of its own, the agent's random generators (torch,
+start, not at each epoch's. ``--dream-starts k``: each copy is also scored in the dream as the training left it, by
+the mean return of one deterministic episode from each of k real initial states (a real evaluation's length, or until
+the dream terminates): where the dream ranks the copies as the real env does, the model is not what misleads.
+``--train-seeds``: each a training of its own, the agent's random generators (torch,
 numpy, the dream's start states) seeded with it after the load (the checkpoint's own draws: ``--train-seeds none``).
 The training starts from the saved policy and data: a checkpoint that ``real_revert_last`` ended on a check (its
 training not yet run) gets the training the run would have run next; any other gets a second training on its last data.
@@ -23,7 +26,9 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-from dream_gap import checkpoint_parser, load_checkpoint
+import numpy as np
+import torch as th
+from dream_gap import checkpoint_parser, dream_from, load_checkpoint
 from report import append_row, load_rows, plot_row_curves
 from sample_efficiency import parse_overrides
 from stable_baselines3.common.callbacks import BaseCallback
@@ -77,6 +82,20 @@ def train_once(agent: MIAgent, every: int, train_seed: int | None, epoch_resets:
     return [0, *candidate_marks(n_iterations, n_copies)], copies.states, time.time() - start
 
 
+def dream_starts(agent: MIAgent, n_starts: int, seed: int) -> th.Tensor:
+    """:return: ``n_starts`` of the real episodes' first states, drawn with ``seed`` (n_starts, obs_dim)"""
+    states = agent.real_data.initial_obs()
+    return states[np.random.default_rng(seed).integers(len(states), size=n_starts)]
+
+
+def dream_return(agent: MIAgent, starts: th.Tensor, eval_env: Any) -> float:
+    """:return: The policy's mean return in the dream as the training left it: one deterministic episode from each start,
+    as long as an evaluation's (the env's time limit) or until the dream's termination"""
+    horizon = eval_env.get_attr("spec")[0].max_episode_steps
+    agent.transition.eval()
+    return float(np.mean([sum(dream_from(agent, starts[i : i + 1], horizon, True)[0]) for i in range(len(starts))]))
+
+
 def main() -> None:
     parser = checkpoint_parser(__doc__, "benchmarks/results/dream_training.jsonl")
     parser.add_argument("--every", type=int, default=10, help="TRPO iterations between two copies")
@@ -86,6 +105,9 @@ def main() -> None:
     )
     parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", help="MIAgent attributes")
     parser.add_argument("--trpo", nargs="+", default=[], metavar="KEY=VALUE", help="attributes of the inner TRPO")
+    parser.add_argument(
+        "--dream-starts", type=int, default=0, help="also score each copy in the dream: episodes from real initial states"
+    )
     parser.add_argument("--no-epoch-resets", action="store_true", help="reset the dream at the training's start only")
     parser.add_argument("--plot", help="PNG of the real return against TRPO iterations of every row of --out for --checkpoint")
     args = parser.parse_args()
@@ -99,12 +121,15 @@ def main() -> None:
         set_attributes(agent.trpo, trpo_items, "the inner TRPO")
         real_steps = agent.num_timesteps  # the stopped collection takes one step of each real env
         marks, states, seconds = train_once(agent, args.every, train_seed, not args.no_epoch_resets)
-        curve = []
+        curve, starts = [], dream_starts(agent, args.dream_starts, args.seed)
         for iteration, state in zip(marks, states, strict=True):
             agent._load_policy(state)
             mean, std = evaluate(agent.trpo, eval_env, args.n_eval_episodes, 10_000 + args.seed)
             curve.append({"iterations": iteration, "real": mean, "real_std": std})
-            print(f"train seed {seed}: {iteration:4d} TRPO iterations, real {mean:9.2f} ± {std:7.2f}", flush=True)
+            if len(starts):
+                curve[-1]["dream"] = dream_return(agent, starts, eval_env)
+            dream = f", dream {curve[-1]['dream']:9.2f}" if len(starts) else ""
+            print(f"train seed {seed}: {iteration:4d} TRPO iterations, real {mean:9.2f} ± {std:7.2f}{dream}", flush=True)
         row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": real_steps, "train_seed": train_seed}
         row.update(set=agent_items, trpo=trpo_items, epoch_resets=not args.no_epoch_resets, train_s=round(seconds, 1))
         append_row(args.out, {**row, "n_eval_episodes": args.n_eval_episodes, "curve": curve})

@@ -139,14 +139,15 @@ def test_dream_training_keeps_copies_along_one_training_and_scores_each(tmp_path
     out, png = tmp_path / "training.jsonl", tmp_path / "training.png"
     args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "Pendulum-v1", "--n-eval-episodes", "1", "--every", "1"]
     args += ["--train-seeds", "1", "2", "--set", "n_epochs=2", "n_transition=0", "--trpo", "target_kl=0.005"]
-    stdout = run("dream_training.py", *args, "--out", str(out), "--plot", str(png), cwd=tmp_path)
+    stdout = run("dream_training.py", *args, "--dream-starts", "2", "--out", str(out), "--plot", str(png), cwd=tmp_path)
     rows = [json.loads(line) for line in out.read_text().splitlines()]
     assert [row["train_seed"] for row in rows] == [1, 2] and png.stat().st_size > 1000
     for row in rows:  # 2 epochs of the tiny n_policy=2: a copy after each of the 4 TRPO iterations, and the start
         assert row["real_steps"] == 200 and row["set"] == {"n_epochs": 2, "n_transition": 0} and row["epoch_resets"]
         assert [point["iterations"] for point in row["curve"]] == [0, 1, 2, 3, 4] and row["trpo"] == {"target_kl": 0.005}
         assert all(-16.3 * 200 <= point["real"] <= 0 for point in row["curve"])  # Pendulum's bounds, 200 steps
-    assert rows[0]["curve"][0] == rows[1]["curve"][0]  # the saved policy, on the same evaluation episodes
+        assert all(-16.3 * 200 <= point["dream"] <= 0 for point in row["curve"])  # 2 dream episodes of 200 steps
+    assert rows[0]["curve"][0]["real"] == rows[1]["curve"][0]["real"]  # the saved policy, on the same evaluation episodes
     assert rows[0]["curve"][1:] != rows[1]["curve"][1:] and "4 TRPO iterations" in stdout  # two trainings of their own
     typo = [sys.executable, str(ROOT / "benchmarks" / "dream_training.py"), *args[:4], "--trpo", "target_kll=0.1"]
     result = subprocess.run(typo, cwd=tmp_path, capture_output=True, text=True, timeout=240)
