@@ -9,8 +9,9 @@ the policy the training began from first, is evaluated by ``--n-eval-episodes`` 
         --checkpoint benchmarks/results/screen/Hopper-v5/ckpt/sde_4000_cand2_last/Hopper-v5_mi_3 \\
         --every 10 --train-seeds 1 2 --set n_transition=0 n_l2_steps=0 --trpo target_kl=0.002
 
-``--set key=value``: MIAgent attributes before the training (``n_transition=0 n_l2_steps=0``: the model stays as
-saved, the training is TRPO's alone; ``n_epochs``, ``n_policy``, ...). ``--trpo key=value``: attributes of the agent's
+``--set key=value``: MIAgent keywords replacing the saved ones at the load, before the dream is built
+(``n_transition=0 n_l2_steps=0``: the model stays as saved, the training is TRPO's alone; ``n_epochs``, ``n_policy``,
+``dream_horizon=1000 dream_initial_fraction=1.0``: SLBO's starts, ...). ``--trpo key=value``: attributes of the agent's
 inner TRPO (``target_kl``, ``n_critic_updates``, ...). ``--no-epoch-resets``: the dream is reset only at the training's
 start, not at each epoch's. ``--dream-starts k``: each copy is also scored in the dream as the training left it, by
 the mean return of one deterministic episode from each of k real initial states (a real evaluation's length, or until
@@ -115,9 +116,8 @@ def main() -> None:
     eval_env = load_hyperparams(args.env, "mi").make_env(eval_env=True)
     for seed in args.train_seeds:
         train_seed = None if seed == "none" else int(seed)
-        agent = load_checkpoint(args)
+        agent = load_checkpoint(args, **agent_items)  # before the dream is built: dream_horizon and the like take effect
         agent.tensorboard_log, agent.verbose = None, 0  # the run's logs stay the run's
-        set_attributes(agent, agent_items, "MIAgent")
         set_attributes(agent.trpo, trpo_items, "the inner TRPO")
         real_steps = agent.num_timesteps  # the stopped collection takes one step of each real env
         marks, states, seconds = train_once(agent, args.every, train_seed, not args.no_epoch_resets)
