@@ -187,6 +187,12 @@ LEVERS: dict[str, str] = {
     # comes too late (the nineteenth part). On Hopper-v5 this is the entry with the one key
     "sde_4000_cand2geo_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
     "real_candidate_spacing=geometric real_revert_last=True",
+    # sde_4000_cand2_last with gamma 0.999 in the dream (the zoo's PPO for Hopper discounts by 0.999): from
+    # sde_4000_cand2geo_last seed 6's 50k policy, stuck at 639 for 21 collections, one training in the model as saved
+    # broke it with 0.99 (real 349 after 100 TRPO iterations; the dream's own 1000-step return of its mean action fell as
+    # the real one did) and took it to 1,065 with 0.999 (the twentieth part). On Hopper-v5 this is the entry with gamma
+    "sde_4000_cand2_g999_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 gamma=0.999 "
+    "real_revert_last=True",
 }
 
 
