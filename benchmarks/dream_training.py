@@ -11,7 +11,8 @@ the policy the training began from first, is evaluated by ``--n-eval-episodes`` 
 
 ``--set key=value``: MIAgent keywords replacing the saved ones at the load, before the dream is built
 (``n_transition=0 n_l2_steps=0``: the model stays as saved, the training is TRPO's alone; ``n_epochs``, ``n_policy``,
-``dream_horizon=1000 dream_initial_fraction=1.0``: SLBO's starts, ...). ``--trpo key=value``: attributes of the agent's
+``dream_horizon=1000 dream_initial_fraction=1.0``: SLBO's starts; ``gamma=0.999``: the dream's TRPO's discount,
+...). ``--trpo key=value``: attributes of the agent's
 inner TRPO (``target_kl``, ``n_critic_updates``, ...). ``--no-epoch-resets``: the dream is reset only at the training's
 start, not at each epoch's. ``--dream-starts k``: each copy is also scored in the dream as the training left it, by
 the mean return of one deterministic episode from each of k real initial states (a real evaluation's length, or until

@@ -75,6 +75,20 @@ def tiny_checkpoint(tmp_path: Path, env_id: str = "InvertedPendulum-v5", **kwarg
     return tmp_path / "ckpt"
 
 
+def test_a_checkpoints_trpo_keywords_reach_the_dreams_trpo(tmp_path):
+    """load_checkpoint(gamma=...): the dream's TRPO (and its rollout buffer) discounts by it, the other keywords kept."""
+    import argparse
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from dream_gap import load_checkpoint
+
+    args = argparse.Namespace(checkpoint=str(tiny_checkpoint(tmp_path, "Pendulum-v1")), env="Pendulum-v1", seed=0)
+    saved = load_checkpoint(args)
+    agent = load_checkpoint(args, gamma=0.9, n_transition=0)
+    assert agent.trpo.gamma == agent.trpo.rollout_buffer.gamma == 0.9 and saved.trpo.gamma == 0.99
+    assert agent.n_transition == 0 and agent.trpo_kwargs == {**saved.trpo_kwargs, "gamma": 0.9}
+
+
 def test_dream_gap(tmp_path):
     tiny_checkpoint(tmp_path)
     out = tmp_path / "gap.jsonl"
