@@ -266,8 +266,9 @@ if __name__ == "__main__":
 
 def plot_row_curves(rows: list[dict[str, Any]], path: str, x_key: str, labels: list[str], xlabel: str, title: str) -> None:
     """
-    Draw each row's ``curve`` (its points' real return against ``x_key``) as one line: the checkpoint-reading
-    benchmarks' figure (``dream_policy.py``, ``dream_training.py``).
+    Draw each row's ``curve`` (its points' real return against ``x_key``) as one line, and where its points have a
+    ``dream`` return too (``dream_training.py --dream-starts``) that as a dashed line of the same colour: the
+    checkpoint-reading benchmarks' figure (``dream_policy.py``, ``dream_training.py``).
 
     :param labels: Each row's legend label
     """
@@ -279,8 +280,10 @@ def plot_row_curves(rows: list[dict[str, Any]], path: str, x_key: str, labels: l
     fig, ax = plt.subplots(figsize=(8, 4.5))
     for row, label in zip(rows, labels, strict=True):
         x, real = zip(*((p[x_key], p["real"]) for p in row["curve"]), strict=True)
-        ax.plot(x, real, marker="o", label=label)
-    ax.set(xlabel=xlabel, ylabel="real return (deterministic)", title=title)
+        (line,) = ax.plot(x, real, marker="o", label=label)
+        if all("dream" in p for p in row["curve"]):
+            ax.plot(x, [p["dream"] for p in row["curve"]], ls="--", color=line.get_color(), label=f"{label}: dream")
+    ax.set(xlabel=xlabel, ylabel="return of the mean action (dream: dashed)", title=title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
