@@ -277,7 +277,8 @@ def plot_row_curves(rows: list[dict[str, Any]], path: str, x_key: str, labels: l
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    n_lines = sum(1 + all("dream" in p for p in row["curve"]) for row in rows)
+    fig, ax = plt.subplots(figsize=(8, 4.5 + 0.17 * n_lines))
     for row, label in zip(rows, labels, strict=True):
         x, real = zip(*((p[x_key], p["real"]) for p in row["curve"]), strict=True)
         (line,) = ax.plot(x, real, marker="o", label=label)
@@ -285,7 +286,7 @@ def plot_row_curves(rows: list[dict[str, Any]], path: str, x_key: str, labels: l
             ax.plot(x, [p["dream"] for p in row["curve"]], ls="--", color=line.get_color(), label=f"{label}: dream")
     ax.set(xlabel=xlabel, ylabel="return of the mean action (dream: dashed)", title=title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14))  # below the axes: the curves stay visible
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     print(f"wrote {path}")
