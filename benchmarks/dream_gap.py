@@ -55,10 +55,10 @@ def load_checkpoint(args: argparse.Namespace, **kwargs: Any) -> MIAgent:
     unknown = sorted(set(kwargs) - set(inspect.signature(MIAgent.__init__).parameters))
     if unknown:  # MIAgent.load sets any attribute it is given: a misspelt keyword would change nothing, silently
         raise SystemExit(f"not MIAgent keywords: {', '.join(unknown)} (MIAgent's docstring lists them)")
-    saved = load_from_zip_file(f"{args.checkpoint}.zip", device="cpu")[0]["trpo_kwargs"]
-    trpo = {key: value for key, value in kwargs.items() if key in saved}
-    if trpo:  # as an attribute alone, gamma and the like would change nothing
-        kwargs = {**kwargs, "trpo_kwargs": {**saved, **trpo}}
+    if kwargs:  # the dream's TRPO keywords: as attributes alone, gamma and the like would change nothing
+        saved = load_from_zip_file(f"{args.checkpoint}.zip", device="cpu")[0]["trpo_kwargs"]
+        trpo = {key: value for key, value in kwargs.items() if key in saved}
+        kwargs = {**kwargs, "trpo_kwargs": {**saved, **trpo}} if trpo else kwargs
     th.set_num_threads(1)
     th.manual_seed(args.seed)
     agent = MIAgent.load(f"{args.checkpoint}.zip", env=real_env(args.env), device="cpu", **kwargs)

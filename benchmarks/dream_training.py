@@ -126,10 +126,11 @@ def main() -> None:
         for iteration, state in zip(marks, states, strict=True):
             agent._load_policy(state)
             mean, std = evaluate(agent.trpo, eval_env, args.n_eval_episodes, 10_000 + args.seed)
-            curve.append({"iterations": iteration, "real": mean, "real_std": std})
+            point = {"iterations": iteration, "real": mean, "real_std": std}
             if len(starts):
-                curve[-1]["dream"] = dream_return(agent, starts, eval_env)
-            dream = f", dream {curve[-1]['dream']:9.2f}" if len(starts) else ""
+                point["dream"] = dream_return(agent, starts, eval_env)
+            curve.append(point)
+            dream = f", dream {point['dream']:9.2f}" if "dream" in point else ""
             print(f"train seed {seed}: {iteration:4d} TRPO iterations, real {mean:9.2f} ± {std:7.2f}{dream}", flush=True)
         row = {"env": args.env, "checkpoint": args.checkpoint, "real_steps": real_steps, "train_seed": train_seed}
         row.update(set=agent_items, trpo=trpo_items, epoch_resets=not args.no_epoch_resets, train_s=round(seconds, 1))
