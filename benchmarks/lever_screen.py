@@ -193,6 +193,11 @@ LEVERS: dict[str, str] = {
     # the real one did) and took it to 1,065 with 0.999 (the twentieth part). On Hopper-v5 this is the entry with gamma
     "sde_4000_cand2_g999_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 gamma=0.999 "
     "real_revert_last=True",
+    # The discount in between: with 0.999 every Hopper-v5 policy stood still for 1,000 steps (0.8 m and 0.0 m of travel,
+    # seeds 6 and 7) and one training at 0.99 from such a stand broke it (1,103 -> 349-405); 0.995 weighs the alive
+    # bonus over ~200 steps instead of ~100 or ~1,000 (the twenty-first part)
+    "sde_4000_cand2_g995_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 gamma=0.995 "
+    "real_revert_last=True",
 }
 
 
