@@ -195,7 +195,8 @@ LEVERS: dict[str, str] = {
     "real_revert_last=True",
     # The discount in between: with 0.999 every Hopper-v5 policy stood still for 1,000 steps (0.8 m and 0.0 m of travel,
     # seeds 6 and 7) and one training at 0.99 from such a stand broke it (1,103 -> 349-405); 0.995 weighs the alive
-    # bonus over ~200 steps instead of ~100 or ~1,000 (the twenty-first part)
+    # bonus over ~200 steps instead of ~100 or ~1,000 (the twenty-first part). `discount_995_4000` (0.995 without gSDE or
+    # the candidates, the fifth part) hopped longer but reached only 790.4 at 100k on 4 seeds
     "sde_4000_cand2_g995_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 gamma=0.995 "
     "real_revert_last=True",
 }
