@@ -22,7 +22,6 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from report import append_row
-from stable_baselines3.common.save_util import load_from_zip_file
 
 from sb3_mi import MIAgent
 from sb3_mi.dynamics import GaussianTransition
@@ -49,16 +48,12 @@ def load_checkpoint(args: argparse.Namespace, **kwargs: Any) -> MIAgent:
     One torch thread, torch seeded with ``args.seed``.
 
     :param kwargs: MIAgent keywords replacing the saved ones before the dream is built (``dream_horizon=1000``, ...);
-        the dream's TRPO keywords (``gamma``, ``target_kl``, ...) go into the saved ``trpo_kwargs`` it is built from
+        the dream's TRPO keywords (``gamma``, ``target_kl``, ...) reach it (:meth:`sb3_mi.MIAgent.load`)
     :return: The MIAgent saved at ``args.checkpoint`` (.zip) with its real data (.real.pkl), on a fresh ``args.env`` env
     """
     unknown = sorted(set(kwargs) - set(inspect.signature(MIAgent.__init__).parameters))
     if unknown:  # MIAgent.load sets any attribute it is given: a misspelt keyword would change nothing, silently
         raise SystemExit(f"not MIAgent keywords: {', '.join(unknown)} (MIAgent's docstring lists them)")
-    if kwargs:  # the dream's TRPO keywords: as attributes alone, gamma and the like would change nothing
-        saved = load_from_zip_file(f"{args.checkpoint}.zip", device="cpu")[0]["trpo_kwargs"]
-        trpo = {key: value for key, value in kwargs.items() if key in saved}
-        kwargs = {**kwargs, "trpo_kwargs": {**saved, **trpo}} if trpo else kwargs
     th.set_num_threads(1)
     th.manual_seed(args.seed)
     agent = MIAgent.load(f"{args.checkpoint}.zip", env=real_env(args.env), device="cpu", **kwargs)

@@ -1,15 +1,38 @@
 """What MIAgent saves and loads, beyond SB3's defaults: an atomic zip, the real data, and which torch objects to keep."""
 
 import io
+import json
 import os
 import pathlib
+import zipfile
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, TypeVar
 
+import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
+from stable_baselines3.common.save_util import load_from_pkl, open_path, save_to_pkl
+from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_mi.data import RealTransitions
+
+SelfMIPersistence = TypeVar("SelfMIPersistence", bound="MIPersistence")
+
+
+def saved_trpo_kwargs(path: str | pathlib.Path | io.BufferedIOBase) -> dict[str, Any]:
+    """
+    :param path: A zip saved by MIAgent (".zip" is added if missing) or a file-like object, left where it was
+    :return: The ``trpo_kwargs`` saved in it (the keywords the dream's TRPO is built from)
+    """
+    file = open_path(path, "r", verbose=0, suffix="zip")
+    start = file.tell()
+    try:
+        with zipfile.ZipFile(file) as archive:
+            return json.loads(archive.read("data")).get("trpo_kwargs", {})
+    finally:
+        if file is path:
+            file.seek(start)
+        else:
+            file.close()
 
 
 class MIPersistence(BaseAlgorithm):
@@ -50,6 +73,36 @@ class MIPersistence(BaseAlgorithm):
             os.replace(partial, final)
         finally:
             partial.unlink(missing_ok=True)
+
+    @classmethod
+    def load(
+        cls: type[SelfMIPersistence],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfMIPersistence:
+        """
+        SB3's ``load``; a keyword of the dream's TRPO (``gamma``, ``target_kl``, ``n_steps``, ...) also replaces the saved
+        value in ``trpo_kwargs``, which that TRPO is built from (SB3 would only set it as an attribute, changing nothing).
+
+        :param path: Path of the zip (or a file-like object) to load the agent from
+        :param env: The new environment to run the loaded agent on (it has priority over any saved one)
+        :param device: Device on which the code should run
+        :param custom_objects: Objects replacing saved ones that cannot be deserialised (as in SB3)
+        :param print_system_info: Whether to print the system info of the saved agent and of this machine
+        :param force_reset: Force a ``reset()`` before training
+        :param kwargs: MIAgent keywords replacing the saved ones (``gamma=0.999``, ``n_transition=0``, ...)
+        :return: The loaded agent
+        """
+        if kwargs:
+            saved = saved_trpo_kwargs(path)
+            trpo = {key: value for key, value in kwargs.items() if key in saved}
+            kwargs = {**kwargs, "trpo_kwargs": {**saved, **trpo}} if trpo else kwargs
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
         """

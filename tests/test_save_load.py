@@ -31,6 +31,18 @@ def test_save_load_round_trip(tiny, tmp_path):
     assert loaded.imitation.transition_optimizer.state_dict()["state"]  # Adam moments came back too
 
 
+def test_load_keywords_reach_the_dreams_trpo(tiny, tmp_path):
+    """MIAgent.load(gamma=..., target_kl=...): the dream's TRPO uses them (from a path and from a file-like object)."""
+    MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny).save(tmp_path / "mi.zip")
+    saved = MIAgent.load(tmp_path / "mi")
+    agent = MIAgent.load(tmp_path / "mi", gamma=0.9, target_kl=0.05, n_transition=0)
+    assert (agent.trpo.gamma, agent.trpo.rollout_buffer.gamma, agent.trpo.target_kl) == (0.9, 0.9, 0.05)
+    assert agent.trpo_kwargs == {**saved.trpo_kwargs, "gamma": 0.9, "target_kl": 0.05} and agent.n_transition == 0
+    with open(tmp_path / "mi.zip", "rb") as file:  # read twice: for the TRPO keywords, then by SB3's load
+        assert MIAgent.load(file, gamma=0.8).trpo.gamma == 0.8
+    assert saved.trpo.gamma == 0.99
+
+
 def test_resume_continues(tiny, tmp_path):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny).learn(400)
     agent.save(tmp_path / "mi.zip")
