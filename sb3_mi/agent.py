@@ -40,6 +40,8 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
     :param n_steps: TRPO: dream steps per dream env per TRPO iteration
     :param batch_size: TRPO: minibatch size of the value function
     :param gamma: TRPO: discount factor
+    :param gamma_schedule: Not in the paper: the dream's discount from given real steps on. ``{30_000: 0.999}`` trains
+        with ``gamma`` until 30k real steps are collected and with 0.999 from then on; None: ``gamma`` throughout
     :param gae_lambda: TRPO: GAE lambda
     :param cg_max_steps: TRPO: conjugate gradient steps
     :param cg_damping: TRPO: damping of the Hessian vector product
@@ -205,6 +207,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         n_steps: int = 128,
         batch_size: int = 128,
         gamma: float = 0.99,
+        gamma_schedule: dict[int, float] | None = None,
         gae_lambda: float = 0.95,
         cg_max_steps: int = 15,
         cg_damping: float = 0.1,
@@ -307,6 +310,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
             normalize_advantage=normalize_advantage, target_kl=target_kl, sub_sampling_factor=sub_sampling_factor,
             use_sde=use_sde, sde_sample_freq=sde_sample_freq,
         )  # fmt: skip
+        self.gamma_schedule = gamma_schedule
         self.n_real_steps, self.n_epochs, self.n_transition, self.n_policy = n_real_steps, n_epochs, n_transition, n_policy
         self.horizon, self.n_queue, self.sigma_min, self.sigma_max = horizon, n_queue, sigma_min, sigma_max
         self.delta, self.lambda_gp, self.ent_coef, self.eta, self.model_loss = delta, lambda_gp, ent_coef, eta, model_loss

@@ -28,6 +28,7 @@ class ModelImitationCallback(BaseCallback):
               where D_i's whole episodes score it lower
             return if D_i is the budget's last collection     (not in the paper: MIAgent's real_revert_last; the
                                                                next learn call goes on from the line below)
+            the dream's discount from gamma_schedule          (not in the paper: MIAgent's gamma_schedule)
             fit the model's mean by the L2 term, n_l2_steps   (not in the paper: MIAgent's n_l2_steps)
             for N epochs:                                     (line 6)
                 n_transition model-imitation updates          (lines 7-9: Eq. (tloss) and Eq. (hinge-wgan-kai))
@@ -79,6 +80,7 @@ class ModelImitationCallback(BaseCallback):
                 elif not self._collect(agent):
                     return
                 self.collected = True
+                agent.apply_gamma_schedule()  # gamma_schedule (not in the paper): the dream's discount from here on
                 agent.sync_policy_normalization()  # normalize_policy_obs: the pushed copy keeps the statistics it used
                 agent.fit_transition()
             agent.train_transition(agent.n_transition)  # lines 7-9

@@ -60,6 +60,7 @@ class MIDreamLearning(BaseAlgorithm):
     generation: int
     timings: dict[str, float]
     trpo_kwargs: dict[str, Any]
+    gamma_schedule: dict[int, float] | None
     n_models: int
     n_dream_envs: int
     dream_horizon: int
@@ -172,6 +173,24 @@ class MIDreamLearning(BaseAlgorithm):
         if not self.clip_terminates and self.disagreement_halt is None:
             return None
         return pessimistic_halt_reward(self.real_data.worst_reward, self.trpo_kwargs["gamma"], self.dream_horizon)
+
+    def apply_gamma_schedule(self) -> None:
+        """
+        ``gamma_schedule`` (not in the paper): from here on the dream's TRPO, its value targets (GAE), its reward
+        normaliser, policy validation and the reward of a halted dream step discount by the schedule's latest discount
+        at ``num_timesteps`` real steps (before its first step: ``gamma``). Called once a generation's data are in.
+        """
+        schedule = {int(step): gamma for step, gamma in (self.gamma_schedule or {}).items()}  # a saved zip's keys: strings
+        reached = [step for step in schedule if step <= self.num_timesteps]
+        if reached:
+            gamma = self.trpo_kwargs["gamma"] = schedule[max(reached)]
+            self.trpo.gamma = self.trpo.rollout_buffer.gamma = gamma
+            if isinstance(self.trpo.env, VecNormalize):  # normalize_dream_reward's discounted returns
+                self.trpo.env.gamma = gamma
+            if self.validation is not None:
+                self.validation.gamma = gamma
+            self.dynamics.halt_reward = self._halt_reward()
+        self.logger.record("dream/gamma", self.trpo_kwargs["gamma"])
 
     def sync_policy_normalization(self) -> None:
         """With ``normalize_policy_obs``: the policy reads states standardised by the statistics of all real data so far."""

@@ -140,8 +140,15 @@ def validate_ensemble_settings(agent: Any) -> None:
 def validate_dream_settings(agent: Any) -> None:
     """
     :param agent: An MIAgent whose constructor arguments are set
-    :raises ValueError: If a setting of the dream (start states, state box, how a clipped episode ends) is invalid
+    :raises ValueError: If a setting of the dream (its discounts, start states, state box, how a clipped episode ends) is
+        invalid
     """
+    for step, gamma in (agent.gamma_schedule or {}).items():
+        if not isinstance(step, int) or step < 0 or not 0 < gamma <= 1:
+            raise ValueError(
+                f"gamma_schedule maps real steps (integers >= 0) to discounts in (0, 1], like {{30_000: 0.999}}; got "
+                f"{agent.gamma_schedule!r}"
+            )
     if not 0.0 <= agent.dream_initial_fraction <= 1.0:
         raise ValueError(f"dream_initial_fraction must be in [0, 1], got {agent.dream_initial_fraction}")
     if agent.state_clip is not None and agent.state_clip < 0:

@@ -43,6 +43,21 @@ def test_load_keywords_reach_the_dreams_trpo(tiny, tmp_path):
     assert saved.trpo.gamma == 0.99
 
 
+def test_gamma_schedule_switches_the_dreams_discount_and_survives_a_save(tiny, tmp_path):
+    """gamma_schedule={400: 0.9}: 0.99 in the first two generations' dreams, 0.9 from the generation collected at 400."""
+    kwargs = dict(gamma_schedule={400: 0.9}, normalize_dream_reward=True, state_clip=0.0, clip_terminates=True)
+    agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **kwargs, **tiny).learn(200)
+    assert agent.trpo.gamma == agent.trpo.rollout_buffer.gamma == agent.trpo.env.gamma == 0.99
+    agent.save(tmp_path / "mi.zip")
+    agent.save_replay_buffer(tmp_path / "real.pkl")
+    loaded = MIAgent.load(tmp_path / "mi.zip", env=gym.make("Pendulum-v1"))  # the schedule's keys come back as strings
+    loaded.load_replay_buffer(tmp_path / "real.pkl")
+    loaded.learn(400, reset_num_timesteps=False)
+    assert loaded.trpo.gamma == loaded.trpo.rollout_buffer.gamma == loaded.trpo.env.gamma == loaded.trpo_kwargs["gamma"] == 0.9
+    steps = (1 - 0.9**50) / (1 - 0.9)  # the halt reward: the worst real reward at each of dream_horizon's 50 steps
+    assert loaded.dynamics.halt_reward() == pytest.approx(min(0.0, loaded.real_data.worst_reward()) * steps)
+
+
 def test_resume_continues(tiny, tmp_path):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny).learn(400)
     agent.save(tmp_path / "mi.zip")

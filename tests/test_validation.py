@@ -63,6 +63,8 @@ def test_vec_normalize_obs_is_refused():
         (dict(real_candidates_average=True), "set real_candidates"),
         (dict(real_candidates=2, real_candidate_spacing="log"), "'even' or 'geometric'"),
         (dict(real_revert_after_gain=True), "set real_revert_tolerance"),
+        (dict(gamma_schedule={30_000: 1.5}), "gamma_schedule maps real steps"),
+        (dict(gamma_schedule={-1: 0.999}), "gamma_schedule maps real steps"),
     ],
 )
 def test_inconsistent_settings_are_refused(kwargs, match):
