@@ -199,6 +199,11 @@ LEVERS: dict[str, str] = {
     # the candidates, the fifth part) hopped longer but reached only 790.4 at 100k on 4 seeds
     "sde_4000_cand2_g995_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 gamma=0.995 "
     "real_revert_last=True",
+    # Hopper-v5's entry until 30k real steps, then gamma 0.999 (gamma_schedule): at 0.99 the hopper falls forward and
+    # hops later (2,049.3 at 100k on 6 seeds), at 0.999 and 0.995 it stands from 10k on; from seed 7's climbing 100k
+    # policy one training at 0.999 in the model as saved reached 2,445 real (0.99: 640; the twentieth part)
+    "sde_4000_cand2_g999from30k_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
+    "gamma_schedule={30000:0.999} real_revert_last=True",
 }
 
 
