@@ -13,15 +13,10 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 
 from sb3_mi.callback import ModelImitationCallback
 from sb3_mi.candidates import MICandidates
-from sb3_mi.data import RealTransitions
 from sb3_mi.dream_learning import MIDreamLearning
-from sb3_mi.dynamics import Critic, GaussianTransition
-from sb3_mi.dynamics.imitation import ModelImitation
-from sb3_mi.dynamics.learned_fns import resolve_env_fns
 from sb3_mi.model_learning import MIModelLearning
 from sb3_mi.persistence import MIPersistence
-from sb3_mi.recovery import Rollback
-from sb3_mi.validation import check_env_fns, env_id_of, validate_settings, validate_spaces
+from sb3_mi.validation import env_id_of, validate_settings, validate_spaces
 
 SelfMIAgent = TypeVar("SelfMIAgent", bound="MIAgent")
 
@@ -369,42 +364,8 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
 
     def _setup_model(self) -> None:
         self.set_random_seed(self.seed)
-        self.transition = GaussianTransition(
-            self.observation_space, self.action_space, **self.transition_kwargs, n_models=self.n_models
-        ).to(self.device)
-        self.transition.eval()
-        n_critics = 0 if self.shared_critic or self.n_models == 1 else self.n_models
-        self.critic = Critic(self.transition, **self.critic_kwargs, n_members=n_critics).to(self.device)
-        env_fns, self.learned_fns = resolve_env_fns(self.env_id, self.reward_fn, self.termination_fn, self.transition)
-        reward_fn, termination_fn = env_fns.reward_fn, env_fns.termination_fn
-        check_env_fns(reward_fn, termination_fn, self.observation_space, self.action_space)
-        self.imitation = ModelImitation(
-            self.transition,
-            self.critic,
-            termination_fn,
-            horizon=self.horizon,
-            batch_size=self.model_batch_size,
-            eta=self.eta,
-            delta=self.delta,
-            lambda_gp=self.lambda_gp,
-            model_loss=self.model_loss,
-            learning_rate=self.model_learning_rate,
-            critic_learning_rate=self.critic_learning_rate,
-            clip_range=self.model_clip_range,
-            n_ppo_epochs=self.model_ppo_epochs,
-            normalize_advantage=self.model_normalize_advantage,
-            max_grad_norm=self.model_max_grad_norm,
-            l2_data=self.l2_data,
-        ).to(self.device)
-        self.real_data = RealTransitions(self.buffer_size, self.device)
-        self._setup_dream(reward_fn, termination_fn, env_fns.project_fn if self.project_states else None)
-        learned = [self.learned_fns, self.learned_fns.optimizer] if self.learned_fns is not None else []
-        imitation = self.imitation
-        self.model_rollback = Rollback(
-            self.transition, self.critic, imitation.value_net, imitation.transition_optimizer, imitation.critic_optimizer,
-            imitation.value_optimizer, *learned, max_rollbacks=self.max_rollbacks,
-        )  # fmt: skip
-        self._queue_modules: list[ActorCriticPolicy] = []
+        env_fns = self._setup_model_learning()
+        self._setup_dream(env_fns.reward_fn, env_fns.termination_fn, env_fns.project_fn if self.project_states else None)
         # seconds spent in the parts of Algorithm 1 during the current learn() (the rest is TRPO in the dream)
         self.timings = {"real_collection": 0.0, "model_imitation": 0.0}
 

@@ -1,5 +1,5 @@
 """
-The model side of MIAgent's generations: the policy queue Q_pi, the L2 fit after each real collection, the
+The model side of MIAgent: its construction, the policy queue Q_pi, the L2 fit after each real collection, the
 model-imitation updates (Algorithm 1, lines 5 and 7-9) and the recovery rule of a non-finite update.
 """
 
@@ -9,15 +9,18 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from sb3_mi.data import RealTransitions
-from sb3_mi.dynamics import GaussianTransition
+from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
+from sb3_mi.dynamics.learned_fns import resolve_env_fns
+from sb3_mi.env_fns import EnvFns
 from sb3_mi.policies import policy_like, policy_state
 from sb3_mi.recovery import Rollback
-from sb3_mi.validation import check_finite_stats
+from sb3_mi.validation import check_env_fns, check_finite_stats
 
 
 class MIModelLearning(BaseAlgorithm):
@@ -27,6 +30,8 @@ class MIModelLearning(BaseAlgorithm):
     """
 
     policy: ActorCriticPolicy
+    observation_space: spaces.Box
+    action_space: spaces.Box
     policy_queue: deque[dict[str, th.Tensor]]
     _queue_modules: list[ActorCriticPolicy]
     generation: int
@@ -40,6 +45,71 @@ class MIModelLearning(BaseAlgorithm):
     n_l2_steps: int
     n_queue: int
     max_rollbacks: int
+    env_id: str | None
+    critic: Critic
+    transition_kwargs: dict[str, Any]
+    critic_kwargs: dict[str, Any]
+    shared_critic: bool
+    reward_fn: Any
+    termination_fn: Any
+    horizon: int
+    model_batch_size: int
+    eta: float
+    delta: float
+    lambda_gp: float
+    model_loss: str
+    model_learning_rate: float
+    critic_learning_rate: float
+    model_clip_range: float
+    model_ppo_epochs: int
+    model_normalize_advantage: bool
+    model_max_grad_norm: float | None
+    l2_data: str
+    buffer_size: int
+
+    def _setup_model_learning(self) -> EnvFns:
+        """
+        Build the model side: the Gaussian transition (an ensemble if ``n_models`` > 1), the WGAN critic, the learned
+        reward/termination heads of an env without known ones, the model-imitation updates, the real data D and the
+        recovery rule's last finite state.
+
+        :return: The reward, termination and projection functions the dream is to use
+        """
+        self.transition = GaussianTransition(
+            self.observation_space, self.action_space, **self.transition_kwargs, n_models=self.n_models
+        ).to(self.device)
+        self.transition.eval()
+        n_critics = 0 if self.shared_critic or self.n_models == 1 else self.n_models
+        self.critic = Critic(self.transition, **self.critic_kwargs, n_members=n_critics).to(self.device)
+        env_fns, self.learned_fns = resolve_env_fns(self.env_id, self.reward_fn, self.termination_fn, self.transition)
+        check_env_fns(env_fns.reward_fn, env_fns.termination_fn, self.observation_space, self.action_space)
+        self.imitation = ModelImitation(
+            self.transition,
+            self.critic,
+            env_fns.termination_fn,
+            horizon=self.horizon,
+            batch_size=self.model_batch_size,
+            eta=self.eta,
+            delta=self.delta,
+            lambda_gp=self.lambda_gp,
+            model_loss=self.model_loss,
+            learning_rate=self.model_learning_rate,
+            critic_learning_rate=self.critic_learning_rate,
+            clip_range=self.model_clip_range,
+            n_ppo_epochs=self.model_ppo_epochs,
+            normalize_advantage=self.model_normalize_advantage,
+            max_grad_norm=self.model_max_grad_norm,
+            l2_data=self.l2_data,
+        ).to(self.device)
+        self.real_data = RealTransitions(self.buffer_size, self.device)
+        learned = [self.learned_fns, self.learned_fns.optimizer] if self.learned_fns is not None else []
+        imitation = self.imitation
+        self.model_rollback = Rollback(
+            self.transition, self.critic, imitation.value_net, imitation.transition_optimizer, imitation.critic_optimizer,
+            imitation.value_optimizer, *learned, max_rollbacks=self.max_rollbacks,
+        )  # fmt: skip
+        self._queue_modules = []
+        return env_fns
 
     def push_policy(self) -> None:
         """Algorithm 1, line 5: push a frozen copy of pi_theta into the queue Q_pi (the oldest drops out past q)."""
