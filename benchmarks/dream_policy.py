@@ -111,6 +111,7 @@ def main() -> None:
     for kind in args.policies:
         agent = load_checkpoint(args, **dream_kwargs)  # every policy starts from the checkpoint (own: its policy as saved)
         set_projection(agent, args.env, args.project)
+        agent.dream_env.seed(args.seed)  # the start states' draws follow --seed (a new model reseeds them alike)
         agent.reset_dream()
         model, eval_env = make_policy(agent, kind, args.env, args.seed, overrides.get(kind, {}))
         if kind != "own":  # a new model starts from new dream episodes (reset_dream started the agent's own)
