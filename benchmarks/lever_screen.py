@@ -17,9 +17,21 @@ gaps to ``<out-dir>/dream_gap.jsonl``. Every run resumes where it stopped
 (``sample_efficiency.run_seed``) and a run that another process holds is skipped, so the screen can be stopped and
 started again, or started from two shells at once. Jobs are ordered seed first: an interrupted screen has every lever
 on the same seeds.
+
+Each budget's checkpoint is also kept (``<out-dir>/<env>/ckpt/<lever>/at/<budget>/``), so a lever that changes
+settings only from some real step on runs from another lever's checkpoint instead of from the start::
+
+    python benchmarks/lever_screen.py --envs Hopper-v5 --levers sde_4000_cand2_g999from50k_last --seeds 6 7 \
+        --budgets 100000 --fork sde_4000_cand2_last@50000
+
+A forked run loads that checkpoint with the keywords in which the two levers differ (settings a saved agent cannot
+change, its networks or env, are refused), learns only the budgets past it, and its rows say where it came from
+(``forked_from``); it is not bit-identical to the lever run whole (the RNG states are not checkpointed).
 """
 
 import argparse
+import inspect
+import json
 import os
 import shlex
 import subprocess
@@ -32,8 +44,9 @@ from pathlib import Path
 from typing import Any
 
 from report import load_rows, per_seed_table, plot_curves, summary_table, welch_table
-from sample_efficiency import parse_overrides, run_seed
+from sample_efficiency import load_zoo_config, parse_overrides, run_seed
 
+from sb3_mi import MIAgent
 from sb3_mi.settings import TINY
 
 BENCHMARKS = Path(__file__).resolve().parent
@@ -204,7 +217,17 @@ LEVERS: dict[str, str] = {
     # policy one training at 0.999 in the model as saved reached 2,445 real (0.99: 640; the twentieth part)
     "sde_4000_cand2_g999from30k_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
     "gamma_schedule={30000:0.999} real_revert_last=True",
+    # ... and from 50k: the switch at 30k made seed 7's faller stand (347.5 -> 1,026.5 at 50k) but held seed 6 under its
+    # 0.99 run's 1,263.3 at 50k, where two of the entry's first six seeds hop past 2,350 (the twenty-first part). Run
+    # from the entry's 50k checkpoints (--fork sde_4000_cand2_last@50000): the same computation until then
+    "sde_4000_cand2_g999from50k_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
+    "gamma_schedule={50000:0.999} real_revert_last=True",
 }
+
+
+# What a run forked from another's checkpoint cannot change: the networks and what they are built for, the env
+FORK_FIXED = {"policy", "policy_kwargs", "n_models", "shared_critic", "transition_kwargs", "critic_kwargs", "use_sde"}
+FORK_FIXED |= {"normalize_dream_reward", "normalize_policy_obs", "n_dream_envs", "buffer_size", "env_wrapper", "normalize"}
 
 
 def lever_overrides(lever: str, tiny: bool = False) -> dict[str, Any]:
@@ -214,14 +237,61 @@ def lever_overrides(lever: str, tiny: bool = False) -> dict[str, Any]:
     return {**(TINY["mi"] if tiny else {}), **parse_overrides(LEVERS[lever].split(), ["mi"])["mi"]}
 
 
-def run_job(env_id: str, lever: str, seed: int, budgets: list[int], out_dir: Path, tiny: bool, gap: list[str]) -> None:
-    """Learn one (env, lever, seed) up to each budget, then measure the dream gap of its last checkpoint once."""
+def fork_keywords(source: dict[str, Any], target: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param source: The hyperparameters of the run forked from (its checkpoint's meta)
+    :param target: The hyperparameters of the lever run from its checkpoint (JSON-normalised, as the rows hold them)
+    :param overrides: The lever's keywords (their values are passed as they are, not JSON-normalised)
+    :return: The MIAgent keywords that differ, with the lever's values (a key one of them leaves out: MIAgent's default)
+    :raises SystemExit: If one of them shapes what a saved agent cannot change (its networks, its env, ...)
+    """
+    defaults = {key: p.default for key, p in inspect.signature(MIAgent.__init__).parameters.items()}
+    changed = {}
+    for key in sorted((source.keys() | target.keys()) - {"n_timesteps"}):
+        if source.get(key, defaults.get(key)) != target.get(key, defaults.get(key)):
+            changed[key] = overrides.get(key, target.get(key, defaults.get(key)))
+    if fixed := sorted(key for key in changed if key in FORK_FIXED or key not in defaults):
+        raise SystemExit(
+            f"--fork: {', '.join(fixed)} differ, and a saved run cannot take another value of them: run the lever whole"
+        )
+    return changed
+
+
+def fork_checkpoint(out_dir: Path, env_id: str, fork: str, seed: int) -> Path:
+    """
+    :param fork: ``LEVER@BUDGET``
+    :return: That lever's checkpoint of ``seed`` after that budget (without suffix)
+    """
+    lever, _, budget = fork.partition("@")
+    ckpt = out_dir / env_id / "ckpt" / lever / "at" / budget / f"{env_id}_mi_{seed}"
+    if not ckpt.with_suffix(".json").is_file():
+        raise SystemExit(f"--fork {fork}: no checkpoint {ckpt} (run --levers {lever} with --budgets {budget} first)")
+    return ckpt
+
+
+def run_job(
+    env_id: str, lever: str, seed: int, budgets: list[int], out_dir: Path, tiny: bool, gap: list[str], fork: str | None = None
+) -> None:
+    """
+    Learn one (env, lever, seed) up to each budget (from ``fork``'s checkpoint, ``LEVER@BUDGET``, if given), then measure
+    the dream gap of its last checkpoint once.
+    """
     import torch as th
 
     th.set_num_threads(1)
     out, ckpt_dir = out_dir / env_id / f"{lever}.jsonl", out_dir / env_id / "ckpt" / lever
     overrides, tensorboard = lever_overrides(lever, tiny), out_dir / "tb" / lever
-    run_seed(env_id, "mi", seed, budgets, out, overrides=overrides, ckpt_dir=ckpt_dir, tensorboard=tensorboard)
+    start = None
+    if fork is not None:
+        source = fork_checkpoint(out_dir, env_id, fork, seed)
+        meta = json.loads(source.with_suffix(".json").read_text())
+        target = load_zoo_config("mi", env_id, overrides).hyperparams
+        start = (source, fork_keywords(meta["hyperparameters"], target, overrides))
+        budgets = [budget for budget in budgets if budget > meta["budget"]]
+    run_seed(
+        env_id, "mi", seed, budgets, out, overrides=overrides, ckpt_dir=ckpt_dir, tensorboard=tensorboard, keep_budgets=True,
+        fork=start,
+    )  # fmt: skip
     ckpt = ckpt_dir / f"{env_id}_mi_{seed}"
     last = max((r for r in load_rows(out) if int(r["seed"]) == seed), key=lambda r: r["budget"], default=None)
     if last is None or last["budget"] != max(budgets):
@@ -310,6 +380,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--gap-args", default="--horizons 20 200", help="arguments of dream_gap.py, one string")
     parser.add_argument("--tiny", action="store_true", help="tiny networks and updates (smoke tests, not results)")
     parser.add_argument("--no-entry", action="store_true", help="run only the levers (say, to take one to more real steps)")
+    parser.add_argument(
+        "--fork", metavar="LEVER@BUDGET", help="start the levers (not the entry) from LEVER's checkpoints after BUDGET"
+    )
     parser.add_argument("--report", action="store_true", help="only print the tables of what has run")
     parser.add_argument("--plot", type=Path, default=None, help="folder for each env's learning curves (<env>_screen.png)")
     args = parser.parse_args(argv)
@@ -317,12 +390,13 @@ def main(argv: list[str] | None = None) -> None:
     for lever in levers:
         lever_overrides(lever)  # an unknown lever stops the screen before it starts
     if not args.report:
-        runs = [lever for lever in levers if not (args.no_entry and lever == "entry")]
+        runs = [lever for lever in levers if not ((args.no_entry or args.fork) and lever == "entry")]  # a fork: the levers
         jobs = [(env, lever, seed) for seed in args.seeds for env in args.envs for lever in runs]
         gap_args = shlex.split(args.gap_args)
         context, parent = get_context("spawn"), os.getpid()
         with ProcessPoolExecutor(args.workers, mp_context=context, initializer=exit_with_parent, initargs=(parent,)) as pool:
-            futures = {pool.submit(run_job, *job, args.budgets, args.out_dir, args.tiny, gap_args): job for job in jobs}
+            rest = (args.budgets, args.out_dir, args.tiny, gap_args, args.fork)
+            futures = {pool.submit(run_job, *job, *rest): job for job in jobs}
             for future in as_completed(futures):  # as each run ends, not in the order they were submitted
                 future.result()
                 print(f"done: {' '.join(map(str, futures[future]))}", flush=True)

@@ -27,6 +27,7 @@ import json
 import os
 import platform
 import resource
+import shutil
 import subprocess
 import time
 from collections.abc import Iterator
@@ -119,18 +120,36 @@ def _save(model: BaseAlgorithm, ckpt: Path, meta: dict[str, Any]) -> None:
     os.replace(tmp, ckpt.with_suffix(".json"))
 
 
-def load_checkpoint(config: ZooSettings, ckpt: Path, seed: int, real_data: bool = True) -> BaseAlgorithm:
+def keep_budget(ckpt: Path, budget: int) -> Path:
+    """
+    Copy a run's checkpoint, as saved after ``budget``, to ``<ckpt-dir>/at/<budget>/`` (the next budget's overwrites
+    the run's own): ``lever_screen.py --fork`` starts other settings from it.
+
+    :param ckpt: The checkpoint's path without suffix
+    :param budget: The budget it was saved after
+    :return: The copy's path without suffix
+    """
+    kept = ckpt.parent / "at" / str(budget) / ckpt.name
+    kept.parent.mkdir(parents=True, exist_ok=True)
+    for suffix in (".zip", ".vecnormalize.pkl", ".real.pkl", ".json"):  # the meta last, as _save writes it
+        if ckpt.with_suffix(suffix).is_file():
+            shutil.copyfile(ckpt.with_suffix(suffix), kept.with_suffix(suffix))
+    return kept
+
+
+def load_checkpoint(config: ZooSettings, ckpt: Path, seed: int, real_data: bool = True, **kwargs: Any) -> BaseAlgorithm:
     """
     :param config: The run's settings (its env, VecNormalize included, and its algorithm class)
     :param ckpt: The checkpoint's path without suffix (``<ckpt-dir>/<env>_<algo>_<seed>``)
     :param seed: The run's seed (its env's)
     :param real_data: Also load MI's real transitions (needed to resume, not to evaluate)
+    :param kwargs: Keywords replacing saved settings (the algorithm's ``load`` takes them)
     :return: The checkpointed model with its env
     """
     env = config.make_env(seed)
     if isinstance(env, VecNormalize):
         env = VecNormalize.load(str(ckpt.with_suffix(".vecnormalize.pkl")), env.venv)
-    model = config.algo_class.load(ckpt.with_suffix(".zip"), env=env, device="cpu")
+    model = config.algo_class.load(ckpt.with_suffix(".zip"), env=env, device="cpu", **kwargs)
     if real_data and ckpt.with_suffix(".real.pkl").is_file():
         model.load_replay_buffer(ckpt.with_suffix(".real.pkl"))
     return model
@@ -146,6 +165,8 @@ def run_seed(
     overrides: dict[str, Any] | None = None,
     ckpt_dir: Path | None = None,
     tensorboard: Path | None = None,
+    keep_budgets: bool = False,
+    fork: tuple[Path, dict[str, Any]] | None = None,
 ) -> int:
     """
     Learn one (algo, seed) up to each budget in turn and append a row per budget not already in ``out``.
@@ -160,6 +181,10 @@ def run_seed(
     :param ckpt_dir: Folder of the checkpoints (default: ``<out folder>/ckpt``)
     :param tensorboard: Folder of tensorboard logs: the run logs to ``<tensorboard>/<env_id>/<algo>_seed<seed>_0``
         (None: no logs)
+    :param keep_budgets: Also keep each budget's checkpoint (:func:`keep_budget`)
+    :param fork: ``(checkpoint, keywords)``: a run with no checkpoint of its own starts from another run's checkpoint
+        (without suffix, its meta beside it), loaded with the keywords that differ; only budgets past the checkpoint's
+        are learned, and each row says where the run came from (``forked_from``)
     :return: The number of rows appended
     """
     zoo_algo, variant = VARIANTS.get(algo, (algo, {}))
@@ -188,6 +213,11 @@ def run_seed(
             model = load_checkpoint(config, ckpt, seed)
             if model.num_timesteps != meta["real_steps"]:  # the checkpoint does not match its meta
                 model = None
+        forked_from = meta.get("forked_from") if meta is not None and model is not None else None
+        if meta is None and fork is not None:  # no checkpoint of its own yet
+            meta = json.loads(fork[0].with_suffix(".json").read_text())
+            model, forked_from = load_checkpoint(config, fork[0], seed, **fork[1]), f"{fork[0]}@{meta['budget']}"
+            print(f"{name}: forked from {forked_from} with {fork[1]}")
         if model is None:
             model, start_budget, wall = config.build(seed, verbose=0, device="cpu"), 0, 0.0
             print(f"{name}: starting; budgets to do: {todo}" + (f" (done: {sorted(done)})" if done else ""))
@@ -216,6 +246,8 @@ def run_seed(
                     peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),  # of the process so far
                     timings_s={k: round(v, 1) for k, v in getattr(model, "timings", {}).items()},  # MI: of the last learn call
                 )  # fmt: skip
+                if forked_from is not None:
+                    row["forked_from"] = forked_from
                 append_row(out, row)
                 appended += 1
                 print(
@@ -224,7 +256,11 @@ def run_seed(
                 )
             real_steps = int(model.num_timesteps)
             meta = dict(budget=budget, real_steps=real_steps, wall_time_s=wall, hyperparameters=config.hyperparams)
+            if forked_from is not None:
+                meta["forked_from"] = forked_from
             _save(model, ckpt, meta)
+            if keep_budgets:
+                keep_budget(ckpt, budget)
         return appended
 
 

@@ -564,3 +564,34 @@ def test_stochastic_policy_samples_gsde_noise_as_the_real_collection_does(tmp_pa
     _, lengths = episodes(agent, eval_env, 0, 2, deterministic=False)
     # a matrix before the first step, at every 4th step of an episode and after each episode's end
     assert len(resets) == 1 + sum(n // 4 for n in lengths) - sum(n % 4 == 0 for n in lengths) + len(lengths)
+
+
+def test_lever_screen_forks_a_lever_from_another_levers_checkpoint(tmp_path):
+    screen = tmp_path / "screen"
+    args = ["--envs", "Pendulum-v1", "--seeds", "0", "--budgets", "200", "400", "--tiny", "--out-dir", str(screen)]
+    args += ["--gap-args=--horizons 5 --n-starts 3"]
+    run("lever_screen.py", "--levers", "entry", *args, cwd=tmp_path)
+    kept = screen / "Pendulum-v1" / "ckpt" / "entry" / "at"
+    assert json.loads((kept / "200" / "Pendulum-v1_mi_0.json").read_text())["budget"] == 200  # each budget's, kept
+    stdout = run("lever_screen.py", "--levers", "l2_queue", "--fork", "entry@200", *args, cwd=tmp_path)
+    assert "done: Pendulum-v1 l2_queue 0" in stdout and "done: Pendulum-v1 entry" not in stdout
+    (row,) = [json.loads(line) for line in (screen / "Pendulum-v1" / "l2_queue.jsonl").read_text().splitlines()]
+    assert row["budget"] == 400 and row["real_steps"] == 400 and row["forked_from"].endswith("Pendulum-v1_mi_0@200")
+    assert row["hyperparameters"]["l2_data"] == "queue"
+    agent = sb3_mi.MIAgent.load(screen / "Pendulum-v1" / "ckpt" / "l2_queue" / "Pendulum-v1_mi_0.zip")
+    assert agent.l2_data == "queue" and agent.num_timesteps == 400  # the entry's first 200 steps, then the lever's settings
+    refused = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "lever_screen.py"), "--levers", "sde_4000", "--fork", "entry@200", *args],
+        cwd=tmp_path, capture_output=True, text=True,
+    )  # fmt: skip
+    assert refused.returncode != 0 and "use_sde" in refused.stderr and "run the lever whole" in refused.stderr
+
+
+def test_fork_keywords_are_the_levers_differences():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from lever_screen import fork_keywords
+
+    source = {"gamma": 0.999, "n_real_steps": 4000, "n_timesteps": 100000}
+    target = {"gamma_schedule": {"50000": 0.999}, "n_real_steps": 4000, "n_timesteps": 200000}
+    keywords = fork_keywords(source, target, {"gamma_schedule": {50000: 0.999}})
+    assert keywords == {"gamma": 0.99, "gamma_schedule": {50000: 0.999}}  # a key left out: MIAgent's default
