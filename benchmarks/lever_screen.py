@@ -222,6 +222,11 @@ LEVERS: dict[str, str] = {
     # from the entry's 50k checkpoints (--fork sde_4000_cand2_last@50000): the same computation until then
     "sde_4000_cand2_g999from50k_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
     "gamma_schedule={50000:0.999} real_revert_last=True",
+    # The other way round: 0.999 until 50k (sde_4000_cand2_g999_last: every seed stands, 1,045.6 at 20k), then the
+    # entry's 0.99 to learn to move. One training at 0.99 from such a stand broke it (the twentieth part), and the choice
+    # among copies may keep the stand. Run from sde_4000_cand2_g999_last's 50k checkpoints (--fork ...@50000)
+    "sde_4000_cand2_g999to99from50k_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
+    "gamma=0.999 gamma_schedule={50000:0.99} real_revert_last=True",
 }
 
 
