@@ -230,9 +230,10 @@ LEVERS: dict[str, str] = {
 }
 
 
-# What a run forked from another's checkpoint cannot change: the networks and what they are built for, the env
+# What a run forked from another's checkpoint cannot change: the networks and what they are built for (a key that is
+# not MIAgent's, the zoo's env_wrapper or normalize, is refused as well: fork_keywords)
 FORK_FIXED = {"policy", "policy_kwargs", "n_models", "shared_critic", "transition_kwargs", "critic_kwargs", "use_sde"}
-FORK_FIXED |= {"normalize_dream_reward", "normalize_policy_obs", "n_dream_envs", "buffer_size", "env_wrapper", "normalize"}
+FORK_FIXED |= {"normalize_dream_reward", "normalize_policy_obs", "n_dream_envs", "buffer_size"}
 
 
 def lever_overrides(lever: str, tiny: bool = False) -> dict[str, Any]:
@@ -292,7 +293,6 @@ def run_job(
         meta = json.loads(source.with_suffix(".json").read_text())
         target = load_zoo_config("mi", env_id, overrides).hyperparams
         start = (source, fork_keywords(meta["hyperparameters"], target, overrides))
-        budgets = [budget for budget in budgets if budget > meta["budget"]]
     run_seed(
         env_id, "mi", seed, budgets, out, overrides=overrides, ckpt_dir=ckpt_dir, tensorboard=tensorboard, keep_budgets=True,
         fork=start,

@@ -197,7 +197,8 @@ def run_seed(
             " changed since they ran): use another --out (lever_screen.py: another --out-dir)"
         )
     done = {int(r["budget"]): r for r in rows if int(r["seed"]) == seed}
-    budgets = sorted(set(budgets))
+    fork_meta = json.loads(fork[0].with_suffix(".json").read_text()) if fork is not None else None
+    budgets = sorted(b for b in set(budgets) if fork_meta is None or b > fork_meta["budget"])  # a fork: past its checkpoint
     todo = [b for b in budgets if b not in done]
     if not todo:
         print(f"{name}: all {len(budgets)} budgets already in {out}, skipped")
@@ -215,7 +216,7 @@ def run_seed(
                 model = None
         forked_from = meta.get("forked_from") if meta is not None and model is not None else None
         if meta is None and fork is not None:  # no checkpoint of its own yet
-            meta = json.loads(fork[0].with_suffix(".json").read_text())
+            meta = fork_meta
             model, forked_from = load_checkpoint(config, fork[0], seed, **fork[1]), f"{fork[0]}@{meta['budget']}"
             print(f"{name}: forked from {forked_from} with {fork[1]}")
         if model is None:
