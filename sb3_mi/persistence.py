@@ -9,7 +9,7 @@ from collections.abc import Iterable
 from typing import Any, TypeVar
 
 import torch as th
-from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.base_class import BaseAlgorithm, maybe_make_env
 from stable_baselines3.common.save_util import load_from_pkl, open_path, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv
 
@@ -78,7 +78,7 @@ class MIPersistence(BaseAlgorithm):
     def load(
         cls: type[SelfMIPersistence],
         path: str | pathlib.Path | io.BufferedIOBase,
-        env: GymEnv | None = None,
+        env: GymEnv | str | None = None,
         device: th.device | str = "auto",
         custom_objects: dict[str, Any] | None = None,
         print_system_info: bool = False,
@@ -87,10 +87,11 @@ class MIPersistence(BaseAlgorithm):
     ) -> SelfMIPersistence:
         """
         SB3's ``load``; a keyword of the dream's TRPO (``gamma``, ``target_kl``, ``n_steps``, ...) also replaces the saved
-        value in ``trpo_kwargs``, which that TRPO is built from (SB3 would only set it as an attribute, changing nothing).
+        value in ``trpo_kwargs``, which that TRPO is built from (SB3 would only set it as an attribute, changing nothing),
+        and ``env`` may be a gymnasium id, as in the constructor (SB3's ``load`` takes only an env).
 
         :param path: Path of the zip (or a file-like object) to load the agent from
-        :param env: The new environment to run the loaded agent on (it has priority over any saved one)
+        :param env: The new environment to run the loaded agent on, or its gymnasium id (it has priority over any saved one)
         :param device: Device on which the code should run
         :param custom_objects: Objects replacing saved ones that cannot be deserialised (as in SB3)
         :param print_system_info: Whether to print the system info of the saved agent and of this machine
@@ -98,6 +99,7 @@ class MIPersistence(BaseAlgorithm):
         :param kwargs: MIAgent keywords replacing the saved ones (``gamma=0.999``, ``n_transition=0``, ...)
         :return: The loaded agent
         """
+        env = maybe_make_env(env, verbose=0) if isinstance(env, str) else env
         if kwargs:
             saved = saved_trpo_kwargs(path)
             trpo = {key: value for key, value in kwargs.items() if key in saved}

@@ -62,7 +62,7 @@ def test_resume_continues(tiny, tmp_path):
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, **tiny).learn(400)
     agent.save(tmp_path / "mi.zip")
     agent.save_replay_buffer(tmp_path / "real.pkl")
-    loaded = MIAgent.load(tmp_path / "mi.zip", env=gym.make("Pendulum-v1"))
+    loaded = MIAgent.load(tmp_path / "mi.zip", env="Pendulum-v1")  # a gymnasium id, as MIAgent(...) takes
     loaded.load_replay_buffer(tmp_path / "real.pkl")
     assert len(loaded.real_data) == 400
     loaded.learn(200, reset_num_timesteps=False)
