@@ -243,6 +243,23 @@ def print_report(rows: list[Row], env_id: str, plot: Path | None = None, log_x: 
         print(f"wrote {plot_curves(rows, plot, title, log_x=log_x, per_seed=per_seed)}")
 
 
+def mixed_settings(rows: list[Row]) -> list[str]:
+    """
+    :param rows: One env's rows, possibly from several files
+    :return: The algorithms whose rows hold more than one set of ``hyperparameters`` (two MI settings would be
+        merged into one line, their seeds pooled): one message each, empty when every algorithm has one setting
+    """
+    settings: dict[str, set[str]] = defaultdict(set)
+    for row in rows:
+        settings[row["algo"]].add(json.dumps(row.get("hyperparameters"), sort_keys=True))
+    return [
+        f"warning: the {algo} rows hold {len(found)} different settings (hyperparameters), pooled here as one {algo}: "
+        "give one setting's files at a time, or compare levers with benchmarks/lever_screen.py --report"
+        for algo, found in settings.items()
+        if len(found) > 1
+    ]
+
+
 def main() -> None:
     """Print the table (and write the plot) of the rows of one env gathered from several JSON-lines files."""
     import argparse
@@ -257,6 +274,8 @@ def main() -> None:
     rows = [row for path in args.files for row in load_rows(path) if row["env"] == args.env]
     if not rows:
         raise SystemExit(f"no rows of {args.env} in {', '.join(map(str, args.files))}")
+    for warning in mixed_settings(rows):
+        print(warning)
     print_report(rows, args.env, args.plot, args.log_x, args.per_seed)
 
 

@@ -154,7 +154,12 @@ def test_report_aggregates_over_seeds(tmp_path):
         (tmp_path / f"{algo}.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows if r["algo"] == algo))
     stdout = run("benchmarks/report.py", "mi.jsonl", "trpo.jsonl", "--env", "E-v0", "--plot", "c.png", cwd=tmp_path)
     assert "| mi | 1.0 ± 0.8 (3) |" in stdout and "| trpo | 11.0 ± 0.8 (3) |" in stdout and (tmp_path / "c.png").is_file()
-    assert "Welch" in stdout and "| trpo | -10.0 (0.000) |" in stdout
+    assert "Welch" in stdout and "| trpo | -10.0 (0.000) |" in stdout and "warning" not in stdout
+    # two MI settings in two files would pool their seeds as one "mi": the command says so
+    other = [dict(r, seed=r["seed"] + 3, hyperparameters={"n_real_steps": 4000}) for r in rows if r["algo"] == "mi"]
+    (tmp_path / "mi_4000.jsonl").write_text("".join(json.dumps(r) + "\n" for r in other))
+    stdout = run("benchmarks/report.py", "mi.jsonl", "mi_4000.jsonl", "--env", "E-v0", cwd=tmp_path)
+    assert "warning: the mi rows hold 2 different settings" in stdout and "(6) |" in stdout
 
 
 def test_parse_overrides():
