@@ -227,6 +227,11 @@ LEVERS: dict[str, str] = {
     # among copies may keep the stand. Run from sde_4000_cand2_g999_last's 50k checkpoints (--fork ...@50000)
     "sde_4000_cand2_g999to99from50k_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
     "gamma=0.999 gamma_schedule={50000:0.99} real_revert_last=True",
+    # Each candidate scored by the mean of three mean-action episodes (real_candidate_episodes), not one: on Walker2d-v5
+    # one episode did not tell the policies apart (a stand scored 912.4, then 89.5; seed 0's last choice 428.3 scored,
+    # 179.6 evaluated; the start's re-score moved by 119-245 on average: the twenty-third part)
+    "sde_4000_cand2_ep3_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
+    "real_candidate_episodes=3 real_revert_last=True",
 }
 
 

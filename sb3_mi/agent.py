@@ -176,6 +176,10 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         TRPO iterations: ``"even"`` (copy j of k after j * n / k iterations) or ``"geometric"`` (after n ** (j / k):
         2 of 100 after 10 and 100), most of them early, where a hopping policy's dream training still gains before
         it breaks it
+    :param real_candidate_episodes: Not in the paper: with ``real_candidates``, each candidate (the start too) is
+        scored by the mean return of this many mean-action episodes of the collection, taken in rounds, not by one
+        (on Walker2d-v5 one episode did not tell the policies apart: a stand scored 912.4, then 89.5). Every episode
+        more is real steps that do not explore; a collection that ends first chooses by the episodes it has. 1: one each
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -273,6 +277,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         real_candidates: int = 0,
         real_candidates_average: bool = False,
         real_candidate_spacing: str = "even",
+        real_candidate_episodes: int = 1,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -335,7 +340,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
             real_revert_tolerance, real_revert_shrink, real_revert_noise, real_revert_last, real_revert_after_gain
         )
         self.real_score_episodes = real_score_episodes
-        self._init_real_candidates(real_candidates, real_candidates_average, real_candidate_spacing)
+        self._init_real_candidates(real_candidates, real_candidates_average, real_candidate_spacing, real_candidate_episodes)
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

@@ -3,13 +3,14 @@
 
 A generation's dream training keeps ``real_candidates`` copies of the policy at evenly spaced TRPO iterations (the last
 one the policy it ends on; with ``real_candidate_spacing="geometric"`` geometrically spaced, most of them early). The
-next real collection scores each of them, and the policy that training began from, by
-one episode of its mean action, and goes on with the best: the rest of the collection explores with it, it is queued
-(Algorithm 1, line 5) and the next dream training starts from it. The real env so picks how far to follow the dream
-each generation, the policy a training began from scored again beside its successors (no stale or lucky score
-stands as a bar; with ``real_candidates_average`` that start is scored by the mean of its re-scores since it was chosen,
-not the latest alone). The episodes of the candidates not chosen teach the L2 term and give the dream its start states but
-no real segments of the model imitation, whose synthetic rollouts are those of the queued policy.
+next real collection scores each of them, and the policy that training began from, by one episode of its mean action
+(by the mean of ``real_candidate_episodes`` of them, taken in rounds), and goes on with the best: the rest of the
+collection explores with it, it is queued (Algorithm 1, line 5) and the next dream training starts from it. The real
+env so picks how far to follow the dream each generation, the policy a training began from scored again beside its
+successors (no stale or lucky score stands as a bar; with ``real_candidates_average`` that start is scored by the mean
+of its re-scores since it was chosen, not the latest alone). The episodes of the candidates not chosen teach the L2
+term and give the dream its start states but no real segments of the model imitation, whose synthetic rollouts are
+those of the queued policy.
 """
 
 from collections import deque
@@ -41,23 +42,28 @@ def candidate_marks(n_iterations: int, n_candidates: int, spacing: str = "even")
 
 class CandidateScoring:
     """
-    One real collection's scoring of the candidates: each env's episodes that begin while a candidate is unscored act
-    by the next candidate's mean action, in order; once every candidate has a whole episode's return (or the
-    collection ends), the best one is chosen (ties to the newer). Until then the envs not scoring act by the agent's
-    policy, the newest candidate.
+    One real collection's scoring of the candidates: each env's episodes that begin while a candidate owes an episode
+    act by the next candidate's mean action, in rounds (every candidate once, then every candidate again, ...); once
+    every candidate has its ``episodes`` whole episodes (or the collection ends), the best one by the mean return of
+    its episodes is chosen (ties to the newer). Until then the envs not scoring act by the agent's policy, the newest
+    candidate.
 
     :param modules: The candidates as policies (the one the training began from first, the newest last)
     :param n_envs: Number of real envs
     :param start_scores: ``real_candidates_average``: the scores of the first candidate in the earlier collections since
         it was chosen, averaged with this collection's (empty: this collection's alone)
+    :param episodes: ``real_candidate_episodes``: the mean-action episodes that score each candidate
     """
 
-    def __init__(self, modules: Sequence[ActorCriticPolicy], n_envs: int, start_scores: Sequence[float] = ()) -> None:
+    def __init__(
+        self, modules: Sequence[ActorCriticPolicy], n_envs: int, start_scores: Sequence[float] = (), episodes: int = 1
+    ) -> None:
         self.modules, self.start_scores = modules, list(start_scores)
-        self.pending = deque(range(len(modules)))  # candidates still to begin their episode
+        self.pending = deque(j for _ in range(episodes) for j in range(len(modules)))  # episodes still to begin
         self.acting = np.full(n_envs, -1)  # the candidate acting by its mean action in each env (-1: the agent's policy)
         self.returns = np.zeros(n_envs)
-        self.scores: dict[int, float] = {}
+        self.episode_returns: dict[int, list[float]] = {}  # each candidate's whole episodes so far
+        self.scores: dict[int, float] = {}  # their means
         self.current = len(modules) - 1  # the candidate the agent's policy is: the newest until the choice
         self.chosen: int | None = None
 
@@ -88,7 +94,9 @@ class CandidateScoring:
         scoring = self.acting >= 0
         self.returns[scoring] += rewards[scoring]
         for env in np.flatnonzero(dones & scoring):
-            self.scores[int(self.acting[env])], self.acting[env] = float(self.returns[env]), -1
+            j = int(self.acting[env])
+            self.episode_returns.setdefault(j, []).append(float(self.returns[env]))
+            self.scores[j], self.acting[env] = float(np.mean(self.episode_returns[j])), -1
         if self.chosen is None and not self.pending and (self.acting < 0).all():
             self.choose()
             return True
@@ -116,6 +124,7 @@ class MICandidates(BaseAlgorithm):
     real_candidates: int
     real_candidates_average: bool
     real_candidate_spacing: str
+    real_candidate_episodes: int
     real_candidate_states: list[dict[str, th.Tensor]]
     real_candidates_kept: int
     real_start_scores: list[float]
@@ -123,11 +132,11 @@ class MICandidates(BaseAlgorithm):
     def _load_policy(self, state: dict[str, th.Tensor]) -> None:
         raise NotImplementedError  # MIDreamLearning's
 
-    def _init_real_candidates(self, n_candidates: int, average: bool, spacing: str) -> None:
+    def _init_real_candidates(self, n_candidates: int, average: bool, spacing: str, episodes: int = 1) -> None:
         """``real_candidates`` and its state: the candidates kept (their parameters), the marks they were kept at, the
         re-scores of the policy chosen last (``real_candidates_average``)."""
         self.real_candidates, self.real_candidate_states, self.real_candidates_kept = n_candidates, [], 0
-        self.real_candidate_spacing = spacing
+        self.real_candidate_spacing, self.real_candidate_episodes = spacing, episodes
         self.real_candidates_average, self.real_start_scores = average, []
 
     def keep_candidate(self, iteration: int, n_iterations: int) -> None:
@@ -155,7 +164,8 @@ class MICandidates(BaseAlgorithm):
             module.load_state_dict(state)
             module.set_training_mode(False)
             modules.append(module)
-        return CandidateScoring(modules, n_envs, self.real_start_scores if self.real_candidates_average else ())
+        start_scores = self.real_start_scores if self.real_candidates_average else ()
+        return CandidateScoring(modules, n_envs, start_scores, self.real_candidate_episodes)
 
     def adopt_candidate(self, scoring: CandidateScoring) -> None:
         """Load the chosen candidate into the policy (in place; the newest, the policy itself, is left untouched)."""

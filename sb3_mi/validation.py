@@ -82,6 +82,12 @@ def validate_revert_settings(agent: Any) -> None:
             "real_candidates_average ranks the start among real_candidates' copies: set real_candidates (2, ...) or "
             "real_candidates_average=False"
         )
+    if not isinstance(agent.real_candidate_episodes, int) or agent.real_candidate_episodes < 1:
+        raise ValueError(f"real_candidate_episodes must be an integer >= 1, got {agent.real_candidate_episodes!r}")
+    if agent.real_candidate_episodes > 1 and not agent.real_candidates:
+        raise ValueError(
+            "real_candidate_episodes scores real_candidates' copies: set real_candidates (2, ...) or real_candidate_episodes=1"
+        )
     if agent.real_candidate_spacing not in ("even", "geometric"):
         raise ValueError(
             f"real_candidate_spacing must be 'even' or 'geometric' (most copies early), got {agent.real_candidate_spacing!r}"
@@ -92,7 +98,7 @@ def validate_revert_settings(agent: Any) -> None:
                 raise ValueError(
                     f"real_candidates chooses the policy by its own mean-action episodes in each real collection; "
                     f"{name} also decides the policy or its episodes there: set one of them ({name}={off!r} or "
-                    "real_candidates=0)"
+                    "real_candidates=0; real_candidate_episodes scores each candidate by several episodes)"
                 )
     if tolerance is not None and agent.policy_reset_every > 0:
         raise ValueError(

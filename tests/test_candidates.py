@@ -58,6 +58,41 @@ def test_the_best_score_is_chosen_ties_to_the_newer_and_none_scored_keeps_the_ne
     assert CandidateScoring([None, None], n_envs=2).choose() == 1  # type: ignore[list-item]
 
 
+class MeanAction:
+    """A candidate whose mean action is one number, for CandidateScoring without a network."""
+
+    def __init__(self, action: float) -> None:
+        self.action = action
+
+    def get_distribution(self, obs: th.Tensor) -> "MeanAction":
+        self.n = len(obs)
+        return self
+
+    def get_actions(self, deterministic: bool = False) -> th.Tensor:
+        assert deterministic
+        return th.full((self.n, 1), self.action)
+
+
+def test_with_real_candidate_episodes_each_candidate_is_scored_by_the_mean_of_its_episodes_in_rounds():
+    """real_candidate_episodes 2, two candidates, one env, two-step episodes: the episodes go 0, 1, 0, 1, each by its
+    candidate's mean action; the choice waits for the fourth and ranks the means (30 against 20), where the first
+    round alone (10 against 30) would have chosen the other. Hand-computed returns: 5 + 5, 15 + 15, 25 + 25, 5 + 5."""
+    scoring = CandidateScoring([MeanAction(-1.0), MeanAction(1.0)], n_envs=1, episodes=2)  # type: ignore[list-item]
+    assert list(scoring.pending) == [0, 1, 0, 1]
+    obs, acted, chosen_at = th.zeros(1, 3), [], []
+    for step, reward in enumerate((5.0, 5.0, 15.0, 15.0, 25.0, 25.0, 5.0, 5.0, 7.0)):
+        actions = th.zeros(1, 1)
+        by = scoring.act(obs, actions, np.array([step % 2 == 0]))
+        acted.append((int(by[0]), float(actions[0, 0])))
+        if scoring.observe(np.array([reward]), np.array([step % 2 == 1])):
+            chosen_at.append(step)
+    assert [a for a, _ in acted[:8]] == [0, 0, 1, 1, 0, 0, 1, 1]
+    assert [x for _, x in acted[:8]] == [-1.0, -1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0]
+    assert scoring.episode_returns == {0: [10.0, 50.0], 1: [30.0, 10.0]} and scoring.scores == {0: 30.0, 1: 20.0}
+    assert chosen_at == [7] and scoring.chosen == 0
+    assert acted[8] == (0, 0.0)  # after the choice the env acts by the agent's policy, now the chosen candidate
+
+
 def test_with_real_candidates_average_the_start_is_ranked_by_its_re_scores_since_it_was_chosen(tiny):
     """real_candidates_average: the start's scores of the collections it stayed on are averaged with this one's; the score
     that chose a policy is left out, so a new start begins with none."""
@@ -170,18 +205,19 @@ def test_with_gsde_the_chosen_policy_explores_by_matrices_of_its_own_std(tiny):
 def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(tiny, tmp_path, average):
     """Pendulum-v1 (200-step episodes), 600 real steps a generation, two copies kept a training: every collection after
     the first scores three candidates and queues the chosen one; with real_revert_last learn returns on the last choice,
-    and a save keeps the candidates (and, with real_candidates_average, the start's re-scores; the spacing)."""
-    spacing = "geometric" if average else "even"
+    and a save keeps the candidates (and, with real_candidates_average, the start's re-scores; the spacing; with
+    real_candidate_episodes 2 the 1,200-step collections score each candidate by two episodes)."""
+    spacing, episodes = ("geometric", 2) if average else ("even", 1)
     agent = MIAgent(
         "MlpPolicy", "Pendulum-v1", seed=0, real_candidates=2, real_revert_last=True, real_candidates_average=average,
-        real_candidate_spacing=spacing, **{**tiny, "n_real_steps": 600},
+        real_candidate_spacing=spacing, real_candidate_episodes=episodes, **{**tiny, "n_real_steps": 600 * episodes},
     )  # fmt: skip
     recorder = Recorder()
     agent.set_logger(Logger(None, [recorder]))
-    for budget in (600, 1200, 1800):
+    for budget in (600 * episodes, 1200 * episodes, 1800 * episodes):
         agent.learn(budget - agent.num_timesteps, reset_num_timesteps=False)
         logs = recorder.dumps[-1]  # the last collection's (learn returned on it)
-        if budget == 600:  # the first collection has nothing to choose from
+        if budget == 600 * episodes:  # the first collection has nothing to choose from
             assert not any(key.startswith("real/cand") for key in logs)
         else:  # the start and the two copies of the last training, one 200-step episode each
             assert {f"real/candidate_{j}_return" for j in range(3)} <= set(logs) and logs["real/chosen_candidate"] in (0, 1, 2)
@@ -194,7 +230,7 @@ def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(t
     loaded = MIAgent.load(tmp_path / "mi.zip")
     assert loaded.real_candidates == 2 and len(loaded.real_candidate_states) == 1
     assert loaded.real_candidates_average == average and loaded.real_start_scores == agent.real_start_scores
-    assert loaded.real_candidate_spacing == spacing
+    assert loaded.real_candidate_spacing == spacing and loaded.real_candidate_episodes == episodes
     for name, value in loaded.real_candidate_states[0].items():
         assert th.equal(value, agent.real_candidate_states[0][name]), name
 

@@ -62,6 +62,8 @@ def test_vec_normalize_obs_is_refused():
         (dict(real_candidates=2, policy_reset_every=2), "policy_reset_every=0 or real_candidates=0"),
         (dict(real_candidates_average=True), "set real_candidates"),
         (dict(real_candidates=2, real_candidate_spacing="log"), "'even' or 'geometric'"),
+        (dict(real_candidates=2, real_candidate_episodes=0), "real_candidate_episodes must be an integer >= 1"),
+        (dict(real_candidate_episodes=3), "set real_candidates"),
         (dict(real_revert_after_gain=True), "set real_revert_tolerance"),
         (dict(gamma_schedule={30_000: 1.5}), "gamma_schedule maps real steps"),
         (dict(gamma_schedule={-1: 0.999}), "gamma_schedule maps real steps"),
