@@ -63,7 +63,6 @@ class CandidateScoring:
         self.acting = np.full(n_envs, -1)  # the candidate acting by its mean action in each env (-1: the agent's policy)
         self.returns = np.zeros(n_envs)
         self.episode_returns: dict[int, list[float]] = {}  # each candidate's whole episodes so far
-        self.scores: dict[int, float] = {}  # their means
         self.current = len(modules) - 1  # the candidate the agent's policy is: the newest until the choice
         self.chosen: int | None = None
 
@@ -94,13 +93,17 @@ class CandidateScoring:
         scoring = self.acting >= 0
         self.returns[scoring] += rewards[scoring]
         for env in np.flatnonzero(dones & scoring):
-            j = int(self.acting[env])
-            self.episode_returns.setdefault(j, []).append(float(self.returns[env]))
-            self.scores[j], self.acting[env] = float(np.mean(self.episode_returns[j])), -1
+            self.episode_returns.setdefault(int(self.acting[env]), []).append(float(self.returns[env]))
+            self.acting[env] = -1
         if self.chosen is None and not self.pending and (self.acting < 0).all():
             self.choose()
             return True
         return False
+
+    @property
+    def scores(self) -> dict[int, float]:
+        """:return: Each scored candidate's mean return over its whole episodes of this collection"""
+        return {j: float(np.mean(returns)) for j, returns in self.episode_returns.items()}
 
     def ranking(self) -> dict[int, float]:
         """:return: The scores the choice compares: this collection's, the first candidate's averaged with ``start_scores``"""
@@ -132,7 +135,7 @@ class MICandidates(BaseAlgorithm):
     def _load_policy(self, state: dict[str, th.Tensor]) -> None:
         raise NotImplementedError  # MIDreamLearning's
 
-    def _init_real_candidates(self, n_candidates: int, average: bool, spacing: str, episodes: int = 1) -> None:
+    def _init_real_candidates(self, n_candidates: int, average: bool, spacing: str, episodes: int) -> None:
         """``real_candidates`` and its state: the candidates kept (their parameters), the marks they were kept at, the
         re-scores of the policy chosen last (``real_candidates_average``)."""
         self.real_candidates, self.real_candidate_states, self.real_candidates_kept = n_candidates, [], 0
@@ -176,18 +179,19 @@ class MICandidates(BaseAlgorithm):
     def end_candidates(self, scoring: CandidateScoring | None) -> None:
         """After a real collection: log the candidates' scores and the choice; the policy now is the first candidate."""
         if scoring is not None:
-            for j, score in sorted(scoring.scores.items()):
+            scores = scoring.scores
+            for j, score in sorted(scores.items()):
                 self.logger.record(f"real/candidate_{j}_return", score)
             self.logger.record("real/chosen_candidate", scoring.chosen)
-            if scoring.chosen in scoring.scores:
-                self.logger.record("real/chosen_return", scoring.scores[scoring.chosen])
+            if scoring.chosen in scores:
+                self.logger.record("real/chosen_return", scores[scoring.chosen])
             if self.real_candidates_average:
-                if 0 in scoring.scores:
+                if 0 in scores:
                     self.logger.record("real/start_mean_return", scoring.ranking()[0])
                 if scoring.chosen != 0:  # a new start: the score that chose it, the best of several, is left out
                     self.real_start_scores = []
-                elif 0 in scoring.scores:
-                    self.real_start_scores.append(scoring.scores[0])
+                elif 0 in scores:
+                    self.real_start_scores.append(scores[0])
         if self.real_candidates:
             self.real_candidate_states = [policy_state(self.policy)]
             self.real_candidates_kept = 0

@@ -14,7 +14,7 @@ def validate_settings(agent: Any) -> None:
     :raises ValueError: On an inconsistent setting, naming it and the accepted values
     """
     positive = ("n_real_steps", "n_epochs", "n_transition", "n_policy", "horizon", "n_queue", "n_dream_envs", "dream_horizon")
-    for name in (*positive, "model_batch_size", "model_ppo_epochs"):
+    for name in (*positive, "model_batch_size", "model_ppo_epochs", "real_candidate_episodes"):
         value = getattr(agent, name)
         if not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -82,8 +82,6 @@ def validate_revert_settings(agent: Any) -> None:
             "real_candidates_average ranks the start among real_candidates' copies: set real_candidates (2, ...) or "
             "real_candidates_average=False"
         )
-    if not isinstance(agent.real_candidate_episodes, int) or agent.real_candidate_episodes < 1:
-        raise ValueError(f"real_candidate_episodes must be an integer >= 1, got {agent.real_candidate_episodes!r}")
     if agent.real_candidate_episodes > 1 and not agent.real_candidates:
         raise ValueError(
             "real_candidate_episodes scores real_candidates' copies: set real_candidates (2, ...) or real_candidate_episodes=1"

@@ -53,7 +53,7 @@ def test_a_training_keeps_its_copies_at_the_marks_of_its_spacing(tiny, spacing, 
 
 def test_the_best_score_is_chosen_ties_to_the_newer_and_none_scored_keeps_the_newest():
     scoring = CandidateScoring([None, None, None], n_envs=1)  # type: ignore[list-item]  # no candidate acts here
-    scoring.scores = {0: 5.0, 1: 5.0, 2: 3.0}
+    scoring.episode_returns = {0: [5.0], 1: [5.0], 2: [3.0]}
     assert scoring.choose() == 1 and scoring.current == 1
     assert CandidateScoring([None, None], n_envs=2).choose() == 1  # type: ignore[list-item]
 
@@ -97,14 +97,14 @@ def test_with_real_candidates_average_the_start_is_ranked_by_its_re_scores_since
     """real_candidates_average: the start's scores of the collections it stayed on are averaged with this one's; the score
     that chose a policy is left out, so a new start begins with none."""
     scoring = CandidateScoring([None, None, None], n_envs=1, start_scores=[50.0])  # type: ignore[list-item]
-    scoring.scores = {0: 100.0, 1: 90.0, 2: 80.0}
+    scoring.episode_returns = {0: [100.0], 1: [90.0], 2: [80.0]}
     assert scoring.ranking() == {0: 75.0, 1: 90.0, 2: 80.0} and scoring.choose() == 1
     agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, real_candidates=2, real_candidates_average=True, **tiny)
     agent.set_logger(Logger(None, []))
 
     def collection(scores: dict[int, float]) -> CandidateScoring:
         scoring = CandidateScoring([None, None, None], 1, agent.real_start_scores)  # type: ignore[list-item]
-        scoring.scores = scores
+        scoring.episode_returns = {j: [score] for j, score in scores.items()}
         scoring.choose()
         agent.end_candidates(scoring)
         return scoring
