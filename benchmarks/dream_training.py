@@ -70,7 +70,7 @@ def train_once(agent: MIAgent, every: int, train_seed: int | None, epoch_resets:
     """
     n_iterations = agent.n_epochs * agent.n_policy
     n_copies = max(1, n_iterations // every)
-    agent._init_real_candidates(n_copies, False, "even")
+    agent._init_real_candidates(n_copies, False, "even", 1)
     agent.real_candidate_states = [policy_state(agent.policy)]  # the start, as after a real collection
     agent.real_check_pending = True  # the next learn call trains first (no new real collection before it)
     if train_seed is not None:
