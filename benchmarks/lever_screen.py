@@ -8,8 +8,9 @@ lever make the dream tell the truth?), and a table per env of each lever against
 
 A lever is a set of MIAgent keywords (``key=value``, as ``--hyperparams`` takes them) laid over the env's mi.yml
 entry; ``--levers`` picks some, ``LEVERS`` lists them with where each comes from. When an entry changes, the levers
-over it change with it: Hopper-v5's entry took ``sde_4000_cand2_last``'s keys in the thirty-third session, so the
-Hopper rows of ``entry`` and the other levers before it are over the old entry (each row holds its hyperparameters,
+over it change with it: Hopper-v5's entry took ``sde_4000_cand2_last``'s keys in the thirty-third session and
+HalfCheetah-v5's ``real_4000_score_last``'s in the thirty-ninth, so those envs' rows of ``entry`` and the other levers
+before then are over the old entries (each row holds its hyperparameters,
 and a run whose hyperparameters differ from its file's rows is refused: give it another ``--out-dir``). Rows go to
 ``<out-dir>/<env>/<lever>.jsonl`` (the rows of ``benchmarks/sample_efficiency.py``), checkpoints to
 ``<out-dir>/<env>/ckpt/<lever>/``, each run's per-generation tensorboard logs to ``<out-dir>/tb/<lever>/<env>/``, dream

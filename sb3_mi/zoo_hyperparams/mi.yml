@@ -145,6 +145,17 @@ Swimmer-v5:
   horizon: 15
   ent_coef: !!float 1e-7
 
+# n_real_steps 4000, real_revert_tolerance 0.1, real_score_episodes 1 and real_revert_last (sb3-mi 0.4.0; none in the
+# paper, which does not say how many real steps a generation takes; MIAgent's defaults are 1000, None, 0 and False):
+# 4,000 real steps a generation, and the real env vetoes the dream's trainings: each collection's first episode acts by
+# the policy's mean action and scores it; a score more than 10% under the last policy kept puts the policy back to
+# that one before the dream trains it; the last collection of the budget only checks. Why: a running cheetah's dream
+# training flips it onto its back in about one generation of three, and the table's settings alone ended there
+# (docs/BENCHMARKS.md, twenty-fourth part: 576 at 100k on 2 seeds, 142 minutes a run). Measured (code 68380de and
+# dcfb2f1, the same computation as 9b21a04 to the digit; AMD EPYC, 6 seeds): 64 / 424 / 1,042 / 1,259 / 1,997 at 10k /
+# 20k / 30k / 50k / 100k real steps, against the zoo's PPO 33 / 288 / 1,542 / 2,669 at 10k / 20k / 50k / 100k (8
+# seeds; Welch p 0.55 at 20k, 0.59 at 50k, 0.29 under it at 100k) and TRPO -58 / 9 / 1,147 / 1,610 (p 0.11, 0.83,
+# 0.51); above the entry without them at 100k (p 0.03); 45-55 minutes a 100k run on one core. See docs/BENCHMARKS.md.
 HalfCheetah-v5:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
@@ -154,6 +165,10 @@ HalfCheetah-v5:
   n_policy: 20
   horizon: 20
   ent_coef: !!float 1e-7
+  n_real_steps: 4000
+  real_revert_tolerance: 0.1
+  real_score_episodes: 1
+  real_revert_last: true
 
 # dream_initial_fraction (not in the paper): half the dream episodes start from real initial states (hanging down), so
 # the policy keeps practising the swing-up. Measured here, seeds 0-2, mean return at 2k / 5k / 10k real steps:
