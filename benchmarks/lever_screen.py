@@ -52,6 +52,10 @@ from sb3_mi.settings import TINY
 
 BENCHMARKS = Path(__file__).resolve().parent
 
+# The keys that switch off the reverts of HalfCheetah-v5's entry (since the thirty-ninth session), for the levers that
+# choose among real_candidates instead (MIAgent refuses the two together); on the other envs they are the defaults
+NO_REVERTS = "real_revert_tolerance=None real_score_episodes=0"
+
 LEVERS: dict[str, str] = {
     # mi.yml's entry, unchanged: the baseline of every comparison
     "entry": "",
@@ -180,11 +184,15 @@ LEVERS: dict[str, str] = {
     # the one at its middle and the one it ends on, each scored by one mean-action episode of the next collection. Where
     # real_4000_score_last's bar stuck at a reference the full training broke many times (HalfCheetah-v5 seed 1, 24k-62k)
     # a shorter step can pass, and the reference is scored again each generation, not held at a score read once
-    "real_4000_cand2_last": "n_real_steps=4000 real_candidates=2 real_revert_last=True",
+    "real_4000_cand2_last": "n_real_steps=4000 real_candidates=2 real_revert_last=True " + NO_REVERTS,
     # real_candidates 1: the start and the end of each dream training alone, each scored by one mean-action episode (two
     # exploring episodes a collection): real_4000_score_last's reverts, but the reference scored again each generation
-    # beside its successor, and no best of three noisy scores (real_4000_cand2_last's choice read 120 high on seed 0)
-    "real_4000_cand1_last": "n_real_steps=4000 real_candidates=1 real_revert_last=True",
+    # beside its successor, and no best of three noisy scores (real_4000_cand2_last's choice read 120 high on seed 0).
+    # Its exploring episodes are the chosen policy's: after real_4000_score_last's reverts the reference collects no data
+    # (its successor does), and from seed 7's 50k checkpoint, stuck behind a reference that evaluates at 986 over 15
+    # reverts, the model scores that reference at -56 over a 1,000-step dream while the real env gives 1,076
+    # (dream_training.py --dream-starts, the twenty-fifth part): the model no longer knows the gait it is asked to improve
+    "real_4000_cand1_last": "n_real_steps=4000 real_candidates=1 real_revert_last=True " + NO_REVERTS,
     # real_4000_cand2_last on Hopper-v5's best lever, gSDE exploration (sde_4000): there the last dream training took seed
     # 4's policy from 2,278 to 978 (benchmarks/stochastic_policy.py), and the hopper's short early episodes make the
     # three mean-action episodes cheap
@@ -194,7 +202,8 @@ LEVERS: dict[str, str] = {
     # 1,389.7 once; HalfCheetah-v5's swing by up to 1,000 an episode (the seventeenth part)
     "sde_4000_cand2_avg_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
     "real_candidates_average=True real_revert_last=True",
-    "real_4000_cand2_avg_last": "n_real_steps=4000 real_candidates=2 real_candidates_average=True real_revert_last=True",
+    "real_4000_cand2_avg_last": "n_real_steps=4000 real_candidates=2 real_candidates_average=True real_revert_last=True "
+    + NO_REVERTS,
     # sde_4000_cand2_last with the copies after 10 and 100 of a training's 100 TRPO iterations, not 50 and 100
     # (real_candidate_spacing geometric): one more dream training from a hopping policy (benchmarks/dream_training.py)
     # gained on it after 10-20 iterations in four of ten trainings and broke it within 10-40, so the loop's middle copy
