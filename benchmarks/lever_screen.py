@@ -193,6 +193,12 @@ LEVERS: dict[str, str] = {
     # reverts, the model scores that reference at -56 over a 1,000-step dream while the real env gives 1,076
     # (dream_training.py --dream-starts, the twenty-fifth part): the model no longer knows the gait it is asked to improve
     "real_4000_cand1_last": "n_real_steps=4000 real_candidates=1 real_revert_last=True " + NO_REVERTS,
+    # real_4000_cand2_last with the first copy early (real_candidate_spacing geometric: after 6 and 40 of the 40 TRPO
+    # iterations of HalfCheetah-v5's entry): from real_4000_cand1_last seed 7's stalled 50k checkpoint, whose model
+    # scores its start about right (dream 889, real 733), one training gained in both after 10 iterations (1,046 real)
+    # and broke it after 30 (-177 real, dream 1,760; the twenty-fifth part), where the choice saw only the end
+    "real_4000_cand2geo_last": "n_real_steps=4000 real_candidates=2 real_candidate_spacing=geometric real_revert_last=True "
+    + NO_REVERTS,
     # real_4000_cand2_last on Hopper-v5's best lever, gSDE exploration (sde_4000): there the last dream training took seed
     # 4's policy from 2,278 to 978 (benchmarks/stochastic_policy.py), and the hopper's short early episodes make the
     # three mean-action episodes cheap

@@ -151,11 +151,11 @@ Swimmer-v5:
 # the policy's mean action and scores it; a score more than 10% under the last policy kept puts the policy back to
 # that one before the dream trains it; the last collection of the budget only checks. Why: a running cheetah's dream
 # training flips it onto its back in about one generation of three, and the table's settings alone ended there
-# (docs/BENCHMARKS.md, twenty-fourth part: 576 at 100k on 2 seeds, 142 minutes a run). Measured (code 68380de and
-# dcfb2f1, the same computation as 9b21a04 to the digit; AMD EPYC, 6 seeds): 64 / 424 / 1,042 / 1,259 / 1,997 at 10k /
-# 20k / 30k / 50k / 100k real steps, against the zoo's PPO 33 / 288 / 1,542 / 2,669 at 10k / 20k / 50k / 100k (8
-# seeds; Welch p 0.55 at 20k, 0.59 at 50k, 0.29 under it at 100k) and TRPO -58 / 9 / 1,147 / 1,610 (p 0.11, 0.83,
-# 0.51); above the entry without them at 100k (p 0.03); 45-55 minutes a 100k run on one core. See docs/BENCHMARKS.md.
+# (docs/BENCHMARKS.md, twenty-fourth part: 576 at 100k on 2 seeds, 142 minutes a run). Measured (code 68380de, dcfb2f1
+# and 9b21a04, the same computation to the digit; AMD EPYC, 8 seeds): 57 / 435 / 1,033 / 1,285 / 1,815 at 10k / 20k /
+# 30k / 50k / 100k real steps, against the zoo's PPO 33 / 288 / 1,542 / 2,669 at 10k / 20k / 50k / 100k (8 seeds;
+# Welch p 0.42 at 20k, 0.54 at 50k, 0.13 under it at 100k) and TRPO -58 / 9 / 1,147 / 1,610 (p 0.052, 0.73, 0.68);
+# above the entry without them at 100k (p 0.02); 33-55 minutes a 100k run on one core. See docs/BENCHMARKS.md.
 HalfCheetah-v5:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
