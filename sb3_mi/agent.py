@@ -159,6 +159,12 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         gain, not the start. On HalfCheetah-v5 the untrained policy's mean action stands still (a score of about 0),
         and while the model is young its dream-trained successors score below it and were reverted for up to five
         generations in a row (``real/revert_armed``). False: the first score sets the bar
+    :param real_revert_pin: Not in the paper: with ``real_revert_tolerance``, the model imitation (Algorithm 1, lines
+        7-9) always matches the reference's generation (its real data and the frozen policy that collected them): once
+        later generations push it out of the last q, it takes the oldest queued generation's place. Without it, q
+        reverts in a row leave the WGAN matching only the reverted successors' data, and the model forgets the gait of
+        the policy every dream training starts from (on HalfCheetah-v5 the dream then scores that policy far below the
+        real env). Needs ``n_queue`` >= 2. False: the last q generations
     :param real_score_episodes: Not in the paper: each env's first ``real_score_episodes`` episodes that begin in a real
         collection act by the policy's mean action, the action it is evaluated by; ``real_revert_tolerance`` scores the
         policy by their returns alone (``real/mean_action_return``), not by its exploring ones. Their steps teach the
@@ -273,6 +279,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         real_revert_noise: float = 0.0,
         real_revert_last: bool = False,
         real_revert_after_gain: bool = False,
+        real_revert_pin: bool = False,
         real_score_episodes: int = 0,
         real_candidates: int = 0,
         real_candidates_average: bool = False,
@@ -337,8 +344,9 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         self.keep_best_policy, self.validation_starts = keep_best_policy, validation_starts
         self.keep_generation_start, self.policy_reset_every = keep_generation_start, policy_reset_every
         self._init_real_revert(
-            real_revert_tolerance, real_revert_shrink, real_revert_noise, real_revert_last, real_revert_after_gain
-        )
+            real_revert_tolerance, real_revert_shrink, real_revert_noise, real_revert_last, real_revert_after_gain,
+            real_revert_pin,
+        )  # fmt: skip
         self.real_score_episodes = real_score_episodes
         self._init_real_candidates(real_candidates, real_candidates_average, real_candidate_spacing, real_candidate_episodes)
         self.generation = 0

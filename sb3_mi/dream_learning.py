@@ -98,6 +98,8 @@ class MIDreamLearning(BaseAlgorithm):
     real_revert_shrink: float
     real_revert_last: bool
     real_revert_after_gain: bool
+    real_revert_pin: bool
+    real_reference_generation: int | None
     real_first_return: float | None
     real_gained: bool
     real_score_episodes: int
@@ -216,9 +218,12 @@ class MIDreamLearning(BaseAlgorithm):
             self.trpo.clip_std()
         return due
 
-    def _init_real_revert(self, tolerance: float | None, shrink: float, noise: float, last: bool, after_gain: bool) -> None:
+    def _init_real_revert(
+        self, tolerance: float | None, shrink: float, noise: float, last: bool, after_gain: bool, pin: bool
+    ) -> None:
         """The settings of ``real_revert_tolerance`` and its options (MIAgent's parameters), and their state."""
         self.real_revert_tolerance, self.real_revert_shrink, self.real_revert_noise = tolerance, shrink, noise
+        self.real_revert_pin, self.real_reference_generation = pin, None  # the index of the reference's real data
         self.real_revert_last, self.real_check_pending = last, False  # True: learn ended on an untrained collection
         self.real_revert_after_gain = after_gain
         self.real_first_return, self.real_gained = None, False  # real_revert_after_gain: the first score, beaten yet
@@ -232,13 +237,14 @@ class MIDreamLearning(BaseAlgorithm):
         ``real_revert_tolerance``: score the policy that collected the generation's real data by the mean return of the
         collection's whole episodes (``real_returns``). Below the reference's score (the last policy that was not
         reverted) by more than ``real_revert_tolerance`` x abs(that score) and ``real_revert_noise`` standard errors of
-        the two scores' difference (:func:`revert_bar`), the policy goes back to the reference's parameters (value
-        net included, the optimiser's state cleared) before it trains in the generation's dreams; otherwise it becomes
-        the reference. With ``real_revert_shrink`` < 1 the generation's TRPO iterations an epoch
-        (``policy_iterations``) are multiplied by it after a revert and divided by it after a pass (at least 1, at most
-        ``n_policy``). With ``real_revert_after_gain`` no policy is reverted (each becomes the reference) until one has
-        scored above the first scored policy. A collection without a whole episode is not scored. Called once the
-        generation's real data are collected and its policy queued (the queue keeps the policy that collected them).
+        the two scores' difference (:func:`revert_bar`), the policy goes back to the reference's parameters (value net
+        included, the optimiser's state cleared) before it trains in the generation's dreams; otherwise it becomes the
+        reference (and its generation the one ``real_revert_pin`` keeps matched). With ``real_revert_shrink`` < 1 the
+        generation's TRPO iterations an epoch (``policy_iterations``) are multiplied by it after a revert and divided
+        by it after a pass (at least 1, at most ``n_policy``). With ``real_revert_after_gain`` no policy is reverted
+        (each becomes the reference) until one has scored above the first scored policy. A collection without a whole
+        episode is not scored. Called once the generation's real data are collected and its policy queued (the queue
+        keeps the policy that collected them).
 
         :return: Whether the policy was reverted
         """
@@ -260,7 +266,7 @@ class MIDreamLearning(BaseAlgorithm):
             self.n_real_reverts += 1
         else:  # the queue's newest entry is this policy's frozen copy (push_policy ran just before): no second copy
             self.real_reference, self.real_reference_return = self.policy_queue[-1], score
-            self.real_reference_se = se
+            self.real_reference_se, self.real_reference_generation = se, self.generation - 1  # the data it collected
             reference = score
         if self.real_revert_shrink < 1.0:  # the dream's step: shorter after a revert, longer (up to n_policy) after a pass
             factor = self.real_revert_shrink if reverted else 1.0 / self.real_revert_shrink

@@ -5,6 +5,7 @@ model-imitation updates (Algorithm 1, lines 5 and 7-9) and the recovery rule of 
 
 import time
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -13,7 +14,7 @@ from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from sb3_mi.data import RealTransitions
+from sb3_mi.data import Generation, RealTransitions
 from sb3_mi.dynamics import Critic, GaussianTransition
 from sb3_mi.dynamics.imitation import ModelImitation, mean_stats
 from sb3_mi.dynamics.learned_fns import resolve_env_fns
@@ -33,6 +34,9 @@ class MIModelLearning(BaseAlgorithm):
     observation_space: spaces.Box
     action_space: spaces.Box
     policy_queue: deque[dict[str, th.Tensor]]
+    real_revert_pin: bool
+    real_reference: dict[str, th.Tensor] | None
+    real_reference_generation: int | None
     _queue_modules: list[ActorCriticPolicy]
     generation: int
     transition: GaussianTransition
@@ -116,14 +120,33 @@ class MIModelLearning(BaseAlgorithm):
         self.policy_queue.append(policy_state(self.policy))
         self.generation += 1
 
-    def queued_policies(self) -> list[ActorCriticPolicy]:
-        """:return: The queue Q_pi as policies, oldest first"""
-        while len(self._queue_modules) < len(self.policy_queue):
+    def queued_policies(self, states: Sequence[dict[str, th.Tensor]] | None = None) -> list[ActorCriticPolicy]:
+        """
+        :param states: Frozen policies (None: the queue Q_pi)
+        :return: Them as policies, oldest first
+        """
+        states = self.policy_queue if states is None else states
+        while len(self._queue_modules) < len(states):
             self._queue_modules.append(policy_like(self.policy))
-        for module, state in zip(self._queue_modules, self.policy_queue, strict=False):
+        for module, state in zip(self._queue_modules, states, strict=False):
             module.load_state_dict(state)
             module.set_training_mode(False)
-        return self._queue_modules[: len(self.policy_queue)]
+        return self._queue_modules[: len(states)]
+
+    def matched_generations(self) -> tuple[list[Generation], list[ActorCriticPolicy]]:
+        """
+        :return: The generations of real data the model imitation matches, oldest first, and the policies that collected
+            them: the last q and the queue Q_pi (Algorithm 1, line 8); with ``real_revert_pin`` the reference's
+            generation in the oldest's place once later generations have pushed it out of the last q
+        """
+        states, chunks = list(self.policy_queue), self.real_data.last(len(self.policy_queue))
+        pinned = self.real_reference_generation if self.real_revert_pin else None
+        kept = [chunk for chunk in self.real_data.generations if chunk.index == pinned]
+        if kept and len(chunks) == len(states) > 1 and all(chunk.index != pinned for chunk in chunks):
+            assert self.real_reference is not None, "a reference generation has a reference policy"
+            states[0], chunks[0] = self.real_reference, kept[0]
+            self.logger.record("mi/pinned_generation", pinned)
+        return chunks, self.queued_policies(states)
 
     def train_transition(self, n_updates: int) -> None:
         """
@@ -133,11 +156,11 @@ class MIModelLearning(BaseAlgorithm):
         :param n_updates: Number of updates (n_transition)
         """
         start = time.perf_counter()
-        policies, history = self.queued_policies(), []
+        (chunks, policies), history = self.matched_generations(), []
         self.imitation.train()
         self.model_rollback.save()
         for _ in range(n_updates):
-            stats = self.imitation.update(self.real_data, policies)
+            stats = self.imitation.update(self.real_data, policies, chunks)
             if self.learned_fns is not None:
                 stats.update(self.learned_fns.update(self.real_data))
             if self._kept(stats):

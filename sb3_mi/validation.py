@@ -51,8 +51,9 @@ def validate_settings(agent: Any) -> None:
 def validate_revert_settings(agent: Any) -> None:
     """
     :param agent: An MIAgent whose constructor arguments are set
-    :raises ValueError: If ``real_revert_tolerance``, ``real_revert_shrink``, ``real_revert_noise`` or
-        ``real_revert_last`` or ``real_revert_after_gain`` is invalid, or set beside an option that also replaces the policy
+    :raises ValueError: If ``real_revert_tolerance``, ``real_revert_shrink``, ``real_revert_noise``,
+        ``real_revert_last``, ``real_revert_after_gain`` or ``real_revert_pin`` is invalid, or set beside an option that
+        also replaces the policy
     """
     tolerance = agent.real_revert_tolerance
     if tolerance is not None and not tolerance >= 0:
@@ -76,6 +77,12 @@ def validate_revert_settings(agent: Any) -> None:
         raise ValueError(
             "real_revert_last ends learn on the real check of real_revert_tolerance or real_candidates: set one of them "
             "(real_revert_tolerance=0.1, real_candidates=2, ...) or real_revert_last=False"
+        )
+    if agent.real_revert_pin and (tolerance is None or agent.n_queue < 2):
+        raise ValueError(
+            "real_revert_pin keeps real_revert_tolerance's reference generation in the model imitation's queue beside "
+            f"newer ones: set real_revert_tolerance (0.1, ...) and n_queue >= 2 (got real_revert_tolerance={tolerance!r}, "
+            f"n_queue={agent.n_queue!r}) or real_revert_pin=False"
         )
     if agent.real_candidates_average and not agent.real_candidates:
         raise ValueError(

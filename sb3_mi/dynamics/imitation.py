@@ -11,7 +11,7 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from torch import nn
 
-from sb3_mi.data import RealTransitions
+from sb3_mi.data import Generation, RealTransitions
 from sb3_mi.dynamics.critic import Critic, gradient_penalty, hinge_loss, wasserstein_estimate
 from sb3_mi.dynamics.ensemble import clip_grad_norm_per_member
 from sb3_mi.dynamics.ppo import gae, ppo_objective, probability_ratio, transition_loss
@@ -98,17 +98,20 @@ class ModelImitation(nn.Module):
         time = (th.arange(horizon, device=inputs.device, dtype=inputs.dtype) / horizon).repeat(batch)[:, None]
         return self.value_net(th.cat([inputs, time], dim=-1)).view(batch, horizon)
 
-    def sample(self, data: RealTransitions, policies: Sequence[BasePolicy]) -> tuple[Segments, Segments | None]:
+    def sample(
+        self, data: RealTransitions, policies: Sequence[BasePolicy], chunks: Sequence[Generation] | None = None
+    ) -> tuple[Segments, Segments | None]:
         """
         Real segments from the last q generations D_{i-q+1..i} and, from the same start states, synthetic rollouts
         of the policy pi_j that collected each D_j: samples of the mixtures rho^{pi^(q)} of Eq. (hinge-wgan-kai).
 
         :param data: The real transitions
-        :param policies: The queued policies, oldest first, one per generation in ``data.last(len(policies))``
+        :param policies: The queued policies, oldest first, one per generation in ``chunks``
+        :param chunks: The generations matched (None: ``data.last(len(policies))``)
         :return: Real and synthetic segments (K, batch, horizon, ...), concatenated over the queue in each member's batch
             (no synthetic ones for the L2 ablation)
         """
-        chunks = data.last(len(policies))
+        chunks = data.last(len(policies)) if chunks is None else chunks
         policies = policies[-len(chunks) :]
         low = self.transition.action_center - self.transition.action_half_range
         high = self.transition.action_center + self.transition.action_half_range
@@ -304,15 +307,18 @@ class ModelImitation(nn.Module):
         )
         return stats
 
-    def update(self, data: RealTransitions, policies: Sequence[BasePolicy]) -> dict[str, float]:
+    def update(
+        self, data: RealTransitions, policies: Sequence[BasePolicy], chunks: Sequence[Generation] | None = None
+    ) -> dict[str, float]:
         """
         One model-imitation update (one of the n_transition of Algorithm 1, line 8): sample, critic step, transition step.
 
         :param data: The real transitions
         :param policies: The policy queue Q_pi, oldest first
+        :param chunks: The generations they collected (None: ``data.last(len(policies))``)
         :return: Statistics to log
         """
-        real, fake = self.sample(data, policies)
+        real, fake = self.sample(data, policies, chunks)
         stats: dict[str, float] = {}
         if fake is not None:
             fields = ("obs", "actions", "next_obs")
