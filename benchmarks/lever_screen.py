@@ -199,6 +199,11 @@ LEVERS: dict[str, str] = {
     # and broke it after 30 (-177 real, dream 1,760; the twenty-fifth part), where the choice saw only the end
     "real_4000_cand2geo_last": "n_real_steps=4000 real_candidates=2 real_candidate_spacing=geometric real_revert_last=True "
     + NO_REVERTS,
+    # The reference's own generation kept in the WGAN's queue (real_revert_pin), over real_4000_score_last (HalfCheetah-v5's
+    # entry): from the entry's seed 7 stalled at 50k, the queue (q=2) held only reverted successors' data, 65-95% of it
+    # on the cheetah's back, and the dream scored the reference at -56..98 against 1,076 real (the twenty-fifth part)
+    "real_4000_score_pin_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 real_revert_last=True "
+    "real_revert_pin=True",
     # real_4000_cand2_last on Hopper-v5's best lever, gSDE exploration (sde_4000): there the last dream training took seed
     # 4's policy from 2,278 to 978 (benchmarks/stochastic_policy.py), and the hopper's short early episodes make the
     # three mean-action episodes cheap
