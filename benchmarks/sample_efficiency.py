@@ -187,6 +187,7 @@ def run_seed(
         are learned, and each row says where the run came from (``forked_from``)
     :return: The number of rows appended
     """
+    versions = package_versions()  # at the start: a checkout moved mid-run does not rename the code of its later rows
     zoo_algo, variant = VARIANTS.get(algo, (algo, {}))
     config = load_zoo_config(zoo_algo, env_id, {**variant, **(overrides or {})})
     name = f"{algo} seed {seed}"
@@ -242,7 +243,7 @@ def run_seed(
                 row = dict(
                     env=env_id, algo=algo, seed=seed, budget=budget, real_steps=int(model.num_timesteps),
                     mean_return=mean, std_return=std, n_eval_episodes=n_eval_episodes, wall_time_s=round(wall, 2),
-                    eval_time_s=round(time.perf_counter() - start, 2), machine=machine_info(), versions=package_versions(),
+                    eval_time_s=round(time.perf_counter() - start, 2), machine=machine_info(), versions=versions,
                     hyperparameters=config.hyperparams, time=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                     peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024),  # of the process so far
                     timings_s={k: round(v, 1) for k, v in getattr(model, "timings", {}).items()},  # MI: of the last learn call
