@@ -201,7 +201,8 @@ LEVERS: dict[str, str] = {
     + NO_REVERTS,
     # The reference's own generation kept in the WGAN's queue (real_revert_pin), over real_4000_score_last (HalfCheetah-v5's
     # entry): from the entry's seed 7 stalled at 50k, the queue (q=2) held only reverted successors' data, 65-95% of it
-    # on the cheetah's back, and the dream scored the reference at -56..98 against 1,076 real (the twenty-fifth part)
+    # on the cheetah's back, and the dream scored the reference at -56..98 against 1,076 real (the twenty-fifth part).
+    # Eight seeds (the twenty-sixth part): 1,728.9 at 50k, 1,666.2 at 100k against the entry's 1,285.1 and 1,814.9
     "real_4000_score_pin_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 real_revert_last=True "
     "real_revert_pin=True",
     # real_4000_cand2_last on Hopper-v5's best lever, gSDE exploration (sde_4000): there the last dream training took seed
