@@ -151,7 +151,8 @@ class MIModelLearning(BaseAlgorithm):
     def train_transition(self, n_updates: int) -> None:
         """
         Algorithm 1, lines 7-9: ``n_updates`` model-imitation updates of the transition and the critic on the real data
-        of the last q generations and the queued policies (and of the learned reward/termination heads, if any).
+        of the last q generations and the queued policies (:meth:`matched_generations`: with ``real_revert_pin`` the
+        reference's generation may take the oldest's place), and of the learned reward/termination heads, if any.
 
         :param n_updates: Number of updates (n_transition)
         """
