@@ -205,6 +205,12 @@ LEVERS: dict[str, str] = {
     # Eight seeds (the twenty-sixth part): 1,728.9 at 50k, 1,666.2 at 100k against the entry's 1,285.1 and 1,814.9
     "real_4000_score_pin_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 real_revert_last=True "
     "real_revert_pin=True",
+    # real_4000_score_pin_last scored by two mean-action episodes a collection: at 100k its references scored 2,255 by one
+    # episode on average and evaluate at 1,666 over ten (five of eight at a std of 655-851: gaits that fall in some
+    # starts), where at 50k the two agreed (1,786.6 / 1,728.9; the twenty-sixth part). Run from its 50k checkpoints
+    # (--fork real_4000_score_pin_last@50000): the same computation until then
+    "real_4000_score2_pin_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=2 real_revert_last=True "
+    "real_revert_pin=True",
     # real_4000_cand2_last on Hopper-v5's best lever, gSDE exploration (sde_4000): there the last dream training took seed
     # 4's policy from 2,278 to 978 (benchmarks/stochastic_policy.py), and the hopper's short early episodes make the
     # three mean-action episodes cheap
