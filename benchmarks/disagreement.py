@@ -29,7 +29,7 @@ def fitted_ensemble(agent: MIAgent, n_models: int, n_steps: int) -> GaussianTran
     fit = ModelImitation(ensemble, Critic(ensemble), agent.dynamics.termination_fn, horizon=agent.horizon,
                          batch_size=agent.model_batch_size, eta=agent.eta, model_loss="l2", l2_data="all")  # fmt: skip
     fit.train()
-    fit.fit_l2(agent.real_data, n_steps, agent.n_queue)
+    fit.fit_l2(agent.real_data, n_steps)
     return ensemble.eval()
 
 

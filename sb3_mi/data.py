@@ -187,11 +187,11 @@ class RealTransitions:
         return self._worst_reward
 
     def sample_transitions(
-        self, n: int, last: int | None = None, generator: th.Generator | None = None
+        self, n: int, chunks: list[Generation] | None = None, generator: th.Generator | None = None
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """
         :param n: Number of transitions
-        :param last: Draw from the last ``last`` generations only (None: from all stored generations)
+        :param chunks: Draw from these generations only (None: from all stored generations)
         :param generator: Torch generator of the draw
         :return: ``n`` real transitions (obs, actions, next_obs) drawn uniformly
         """
@@ -199,8 +199,8 @@ class RealTransitions:
         def triples(chunks: list[Generation]) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
             return tuple(th.cat([getattr(c, name) for c in chunks]) for name in ("obs", "actions", "next_obs"))  # type: ignore[return-value]
 
-        if last is not None:
-            drawn_from = triples(self.last(last))
+        if chunks is not None:
+            drawn_from = triples(chunks)
         else:
             if getattr(self, "_all_triples", None) is None:
                 self._all_triples = triples(self.generations)

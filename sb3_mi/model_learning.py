@@ -187,7 +187,8 @@ class MIModelLearning(BaseAlgorithm):
             return
         self.imitation.train()
         self.model_rollback.save()
-        fit = self.imitation.fit_l2(self.real_data, self.n_l2_steps, self.n_queue)
+        chunks = None if self.l2_data == "all" else self.matched_generations()[0]  # the queue's data: the ones matched
+        fit = self.imitation.fit_l2(self.real_data, self.n_l2_steps, chunks)
         if self._kept(fit):
             for key, value in fit.items():
                 self.logger.record(f"mi/{key}", value)

@@ -155,11 +155,15 @@ def test_real_score_episodes_act_by_the_mean_action_and_alone_score_the_policy(t
 def test_real_revert_pin_keeps_the_reference_generation_matched(tiny, tmp_path):
     """Scores -100, -500, -500, -500: the first collection's policy (generation 0) stays the reference through three
     reverts. The model imitation matches the queue's generations [0], [0, 1], then [1, 2] and [2, 3] without
-    real_revert_pin; with it [0], [0, 1], [0, 2], [0, 3], the oldest entry the reference's data and frozen policy."""
-    matched = {}
+    real_revert_pin; with it [0], [0, 1], [0, 2], [0, 3], the oldest entry the reference's data and frozen policy. With
+    l2_data="queue" the L2 fit after each collection draws from the same generations."""
+    matched, fitted = {}, {}
     for pin in (False, True):
-        agent = MIAgent("MlpPolicy", "Pendulum-v1", seed=0, real_revert_tolerance=0.1, real_revert_pin=pin, **tiny)
+        agent = MIAgent(
+            "MlpPolicy", "Pendulum-v1", seed=0, real_revert_tolerance=0.1, real_revert_pin=pin, l2_data="queue", **tiny
+        )
         revert, update, scripted, seen = agent.revert_on_real_drop, agent.imitation.update, iter([-100, -500, -500, -500]), []
+        fit_l2, fitted[pin] = agent.imitation.fit_l2, []
 
         def scripted_revert(revert=revert, scripted=scripted, agent=agent) -> bool:
             agent.real_returns = np.array([float(next(scripted))])
@@ -173,14 +177,20 @@ def test_real_revert_pin_keeps_the_reference_generation_matched(tiny, tmp_path):
             seen.append(([chunk.index for chunk in chunks], all(th.equal(oldest[k], reference[k]) for k in reference)))
             return update(data, policies, chunks)
 
+        def fit_spy(data, n_steps, chunks=None, fit_l2=fit_l2, fitted=fitted[pin]):
+            fitted.append([chunk.index for chunk in chunks or []])
+            return fit_l2(data, n_steps, chunks)
+
         agent.revert_on_real_drop, agent.imitation.update = scripted_revert, spy  # type: ignore[method-assign]
+        agent.imitation.fit_l2 = fit_spy  # type: ignore[method-assign]
         agent.learn(800)
         assert agent.n_real_reverts == 3 and agent.real_reference_generation == 0
         matched[pin] = [seen[i] for i in range(0, len(seen), tiny["n_transition"] * agent.n_epochs)]
-    assert [indices for indices, _ in matched[False]] == [[0], [0, 1], [1, 2], [2, 3]]
+    assert [indices for indices, _ in matched[False]] == [[0], [0, 1], [1, 2], [2, 3]] == fitted[False]
     assert matched[True] == [([0], True), ([0, 1], True), ([0, 2], True), ([0, 3], True)]
+    assert fitted[True] == [[0], [0, 1], [0, 2], [0, 3]]
     assert [reference for _, reference in matched[False]] == [True, True, False, False]
-    del agent.revert_on_real_drop, agent.imitation.update  # the spies are not saved
+    del agent.revert_on_real_drop, agent.imitation.update, agent.imitation.fit_l2  # the spies are not saved
     agent.save(tmp_path / "mi.zip")
     loaded = MIAgent.load(tmp_path / "mi.zip")
     assert loaded.real_revert_pin and loaded.real_reference_generation == 0

@@ -212,27 +212,30 @@ class ModelImitation(nn.Module):
             clip_grad_norm_per_member(self.transition.parameters(), self.max_grad_norm, self.transition.n_models)
         self.transition_optimizer.step()
 
-    def _draw_transitions(self, data: RealTransitions, n: int, last: int | None = None) -> tuple[th.Tensor, ...]:
+    def _draw_transitions(
+        self, data: RealTransitions, n: int, chunks: list[Generation] | None = None
+    ) -> tuple[th.Tensor, ...]:
         """:return: ``n`` real transitions for each member, each its own draw (``data.sample_transitions``), (K, n, ...)"""
         n_models = self.transition.n_models
-        return tuple(t.view(n_models, n, *t.shape[1:]) for t in data.sample_transitions(n_models * n, last=last))
+        return tuple(t.view(n_models, n, *t.shape[1:]) for t in data.sample_transitions(n_models * n, chunks=chunks))
 
-    def fit_l2(self, data: RealTransitions, n_steps: int, n_queue: int) -> dict[str, float]:
+    def fit_l2(self, data: RealTransitions, n_steps: int, chunks: list[Generation] | None = None) -> dict[str, float]:
         """
         ``n_steps`` steps of the transition on the L2 term alone (eta L_l2 of Eq. (tloss)), each on ``batch_size *
-        horizon`` real transitions drawn from the data of ``l2_data`` (the last ``n_queue`` generations, or all): a
-        supervised fit of the model's mean that the model-imitation updates then refine. Without it the model gets only
-        n_transition Adam steps a generation, too few to fit even its own data (see MIAgent's ``n_l2_steps``).
+        horizon`` real transitions drawn from the data of ``l2_data`` (the generations the model imitation matches, or
+        all): a supervised fit of the model's mean that the model-imitation updates then refine. Without it the model
+        gets only n_transition Adam steps a generation, too few to fit even its own data (see MIAgent's ``n_l2_steps``).
 
         :param data: The real transitions
         :param n_steps: Number of steps
-        :param n_queue: q, the window of generations when ``l2_data="queue"``
+        :param chunks: With ``l2_data="queue"``, the generations matched (the last q, or with ``real_revert_pin`` the
+            reference's in the oldest's place); None, or ``l2_data="all"``: every stored generation
         :return: Statistics to log (the L2 loss before and after)
         """
-        last = None if self.l2_data == "all" else n_queue
+        chunks = None if self.l2_data == "all" else chunks
         losses = []
         for _ in range(n_steps):
-            loss = self.transition.l2_loss(*self._draw_transitions(data, self.batch_size * self.horizon, last=last))
+            loss = self.transition.l2_loss(*self._draw_transitions(data, self.batch_size * self.horizon, chunks))
             self._step_transition(self.eta * loss)
             losses.append(loss.mean().item())
         return {"l2_fit_first": losses[0], "l2_fit_last": losses[-1]} if losses else {}
