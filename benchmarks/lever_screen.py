@@ -211,6 +211,12 @@ LEVERS: dict[str, str] = {
     # (--fork real_4000_score_pin_last@50000): the same computation until then
     "real_4000_score2_pin_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=2 real_revert_last=True "
     "real_revert_pin=True",
+    # The reference scored again in every collection it stays on, and ranked by the mean of those re-scores
+    # (real_candidates=1 with real_candidates_average): real_4000_score_pin_last's bar was one episode read once, and at
+    # 100k its references scored 2,255 on average and evaluate at 1,666. Its start's exploring episodes are the chosen
+    # policy's, so the model keeps that policy's data without a pin. Run from real_4000_score_pin_last's 50k checkpoints
+    "real_4000_cand1_avg_last": "n_real_steps=4000 real_candidates=1 real_candidates_average=True real_revert_last=True "
+    + NO_REVERTS,
     # real_4000_cand2_last on Hopper-v5's best lever, gSDE exploration (sde_4000): there the last dream training took seed
     # 4's policy from 2,278 to 978 (benchmarks/stochastic_policy.py), and the hopper's short early episodes make the
     # three mean-action episodes cheap
