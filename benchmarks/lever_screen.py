@@ -211,6 +211,12 @@ LEVERS: dict[str, str] = {
     # (--fork real_4000_score_pin_last@50000): the same computation until then
     "real_4000_score2_pin_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=2 real_revert_last=True "
     "real_revert_pin=True",
+    # real_4000_score_pin_last itself, under another name, to be run from its own 50k checkpoints (--fork
+    # real_4000_score_pin_last@50000): the control of the levers forked there. A run reloaded from a checkpoint does not
+    # continue the computation of one that went on in its process (new real envs, new random draws), so its 100k is
+    # another draw of the same settings from the same 50k state
+    "real_4000_score_pin_resumed_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 "
+    "real_revert_last=True real_revert_pin=True",
     # The reference scored again in every collection it stays on, and ranked by the mean of those re-scores
     # (real_candidates=1 with real_candidates_average): real_4000_score_pin_last's bar was one episode read once, and at
     # 100k its references scored 2,255 on average and evaluate at 1,666. Its start's exploring episodes are the chosen
