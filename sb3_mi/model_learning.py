@@ -187,8 +187,7 @@ class MIModelLearning(BaseAlgorithm):
             return
         self.imitation.train()
         self.model_rollback.save()
-        chunks = None if self.l2_data == "all" else self.matched_generations()[0]  # the queue's data: the ones matched
-        fit = self.imitation.fit_l2(self.real_data, self.n_l2_steps, chunks)
+        fit = self.imitation.fit_l2(self.real_data, self.n_l2_steps, self.matched_generations()[0])  # l2_data decides
         if self._kept(fit):
             for key, value in fit.items():
                 self.logger.record(f"mi/{key}", value)
