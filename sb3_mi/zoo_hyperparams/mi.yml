@@ -89,6 +89,11 @@ InvertedPendulum-v5:
 # / 992 / 751 at 20k / 50k / 100k (Welch p 0.11 under it at 20k, 0.53 at 50k, 0.02 above it at 100k) and TRPO 250 / 869
 # / 1,768 (p 0.02, 0.42, 0.75); the table's settings alone at 1,000 real steps a generation 414 at 20k and 439 at 30k (2
 # seeds, never run further: ~3 hours a 100k run, against ~80 minutes here). See docs/BENCHMARKS.md.
+# For a budget of 50k real steps or fewer, add gamma 0.999 (the dream's discount; the zoo's PPO for Hopper uses it):
+# the hopper learns to stand for 1,000 steps by 10k-20k and stays a stand. Measured (code 0a8dc48 and before, AMD EPYC):
+# 963 at 20k on 10 seeds (nine stand; this entry 343, the zoo's PPO 758, p 0.15) and 1,054 at 50k on 6 (PPO 688, p
+# 0.053; this entry 1,147, p 0.77), but 1,059 at 100k on 2 seeds against this entry's 2,112 (p 0.012): the entry is
+# for its n_timesteps, 100k. docs/BENCHMARKS.md, twenty-eighth part.
 Hopper-v5:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
