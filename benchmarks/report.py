@@ -5,6 +5,10 @@ The benchmarks' JSON-lines files: appending a row, and tables and learning curve
 Each row is one evaluation of one run: ``env``, ``algo``, ``seed``, ``budget`` (the requested real-step budget),
 ``real_steps`` (the real env steps actually taken), ``mean_return``, ``std_return``, ... Results are aggregated over
 seeds: the mean over seeds of each seed's evaluated mean return, its std over seeds (population, ddof 0), and the min-max band.
+Two MI settings in two files stay two lines with ``--names`` (one per file), the first the one the others are tested
+against::
+
+    python benchmarks/report.py --env Hopper-v5 g999.jsonl entry.jsonl zoo.jsonl --names "gamma 0.999" entry - --plot c.png
 """
 
 import json
@@ -228,13 +232,20 @@ def plot_curves(
     return path
 
 
-def print_report(rows: list[Row], env_id: str, plot: Path | None = None, log_x: bool = False, per_seed: bool = False) -> None:
+def print_report(
+    rows: list[Row],
+    env_id: str,
+    plot: Path | None = None,
+    log_x: bool = False,
+    per_seed: bool = False,
+    reference: str = "mi",
+) -> None:
     """
-    Print the summary table of one env's rows, MI against each other algorithm (Welch's t-test), per seed, and, if
-    ``plot`` is given, write their learning curves.
+    Print the summary table of one env's rows, ``reference`` (MI) against each other algorithm (Welch's t-test), per
+    seed, and, if ``plot`` is given, write their learning curves.
     """
     print(summary_table(rows))
-    if welch := welch_table(rows):
+    if welch := welch_table(rows, reference):
         print("\n" + welch)
     if per_seed:
         print("\n" + per_seed_table(rows))
@@ -254,7 +265,8 @@ def mixed_settings(rows: list[Row]) -> list[str]:
         settings[row["algo"]].add(json.dumps(row.get("hyperparameters"), sort_keys=True))
     return [
         f"warning: the {algo} rows hold {len(found)} different settings (hyperparameters), pooled here as one {algo}: "
-        "give one setting's files at a time, or compare levers with benchmarks/lever_screen.py --report"
+        "give one setting's files at a time, name each file's line with --names, or compare levers with "
+        "benchmarks/lever_screen.py --report"
         for algo, found in settings.items()
         if len(found) > 1
     ]
@@ -270,17 +282,30 @@ def main() -> None:
     parser.add_argument("--plot", type=Path, default=None, help="write the learning curves to this PNG")
     parser.add_argument("--log-x", action="store_true", help="logarithmic x axis in the plot")
     parser.add_argument("--per-seed", action="store_true", help="a table per seed, and each seed's curve in the plot")
+    parser.add_argument(
+        "--names",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="one per file: the line its MI rows are drawn and tested as ('-': mi), so two MI settings stay apart; "
+        "the first file's is the one the others are tested against",
+    )
     args = parser.parse_args()
-    rows = [row for path in args.files for row in load_rows(path) if row["env"] == args.env]
+    names = args.names or ["-"] * len(args.files)
+    if len(names) != len(args.files):
+        raise SystemExit(f"--names takes one name per file: {len(names)} names for {len(args.files)} files")
+    names = ["mi" if name == "-" else name for name in names]
+    rows = [
+        dict(row, algo=name) if row["algo"] == "mi" else row
+        for path, name in zip(args.files, names, strict=True)
+        for row in load_rows(path)
+        if row["env"] == args.env
+    ]
     if not rows:
         raise SystemExit(f"no rows of {args.env} in {', '.join(map(str, args.files))}")
     for warning in mixed_settings(rows):
         print(warning)
-    print_report(rows, args.env, args.plot, args.log_x, args.per_seed)
-
-
-if __name__ == "__main__":
-    main()
+    print_report(rows, args.env, args.plot, args.log_x, args.per_seed, reference=names[0])
 
 
 def plot_row_curves(rows: list[dict[str, Any]], path: str, x_key: str, labels: list[str], xlabel: str, title: str) -> None:
@@ -309,3 +334,7 @@ def plot_row_curves(rows: list[dict[str, Any]], path: str, x_key: str, labels: l
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -160,6 +160,12 @@ def test_report_aggregates_over_seeds(tmp_path):
     (tmp_path / "mi_4000.jsonl").write_text("".join(json.dumps(r) + "\n" for r in other))
     stdout = run("benchmarks/report.py", "mi.jsonl", "mi_4000.jsonl", "--env", "E-v0", cwd=tmp_path)
     assert "warning: the mi rows hold 2 different settings" in stdout and "(6) |" in stdout
+    # ... unless each file names its line: two MI lines, the first the one the others are tested against
+    files = ("mi.jsonl", "mi_4000.jsonl", "trpo.jsonl")
+    stdout = run("benchmarks/report.py", *files, "--env", "E-v0", "--names", "entry", "4000", "-", cwd=tmp_path)
+    assert "warning" not in stdout and "| entry | 1.0 ± 0.8 (3) |" in stdout and "| 4000 | 1.0 ± 0.8 (3) |" in stdout
+    assert "entry minus each algorithm" in stdout and "| 4000 | +0.0 (1.000) |" in stdout
+    assert "| trpo | -10.0 (0.000) |" in stdout
 
 
 def test_parse_overrides():
