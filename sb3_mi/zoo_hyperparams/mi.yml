@@ -91,8 +91,8 @@ InvertedPendulum-v5:
 # seeds, never run further: ~3 hours a 100k run, against ~80 minutes here). See docs/BENCHMARKS.md.
 # For a budget of 50k real steps or fewer, add gamma 0.999 (the dream's discount; the zoo's PPO for Hopper uses it):
 # the hopper learns to stand for 1,000 steps by 10k-20k and stays a stand. Measured (code 0a8dc48 and before, AMD EPYC):
-# 963 at 20k on 10 seeds (nine stand; this entry 343, the zoo's PPO 758, p 0.15) and 1,054 at 50k on 6 (PPO 688, p
-# 0.053; this entry 1,147, p 0.77), but 1,059 at 100k on 2 seeds against this entry's 2,112 (p 0.012): the entry is
+# 963 at 20k on 10 seeds (nine stand; this entry 343, the zoo's PPO 758, p 0.15) and 1,042 at 50k on 8 (PPO 688, p
+# 0.059; this entry 1,147, p 0.75), but 1,059 at 100k on 2 seeds against this entry's 2,112 (p 0.012): the entry is
 # for its n_timesteps, 100k. docs/BENCHMARKS.md, twenty-eighth part.
 Hopper-v5:
   n_timesteps: !!float 1e5
