@@ -267,6 +267,13 @@ LEVERS: dict[str, str] = {
     # among copies may keep the stand. Run from sde_4000_cand2_g999_last's 50k checkpoints (--fork ...@50000)
     "sde_4000_cand2_g999to99from50k_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
     "gamma=0.999 gamma_schedule={50000:0.99} real_revert_last=True",
+    # Both: 0.999 until 20k real steps (nine of ten seeds stand for 1,000 steps, 963.1 at 20k), then that stand set aside
+    # as the champion (real_champion_at) and a new policy learning at the entry's 0.99 (2,111.5 at 100k on 8 seeds) in the
+    # same model; each learn call's last collection scores the champion beside the new line's copies. The twenty-second
+    # part's switch without the champion went on from the stand, which 0.99 broke or the choice kept (830.6 at 100k).
+    # Run from sde_4000_cand2_g999_last's 20k checkpoints (--fork sde_4000_cand2_g999_last@20000)
+    "sde_4000_cand2_g999champ20k_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
+    "gamma=0.999 gamma_schedule={20000:0.99} real_champion_at=20000 real_revert_last=True",
     # Each candidate scored by the mean of three mean-action episodes (real_candidate_episodes), not one: on Walker2d-v5
     # one episode did not tell the policies apart (a stand scored 912.4, then 89.5; seed 0's last choice 428.3 scored,
     # 179.6 evaluated; the start's re-score moved by 119-245 on average: the twenty-third part)

@@ -12,7 +12,7 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_mi.callback import ModelImitationCallback
-from sb3_mi.candidates import MICandidates
+from sb3_mi.champion import MIChampion
 from sb3_mi.dream_learning import MIDreamLearning
 from sb3_mi.model_learning import MIModelLearning
 from sb3_mi.persistence import MIPersistence
@@ -21,7 +21,7 @@ from sb3_mi.validation import env_id_of, validate_settings, validate_spaces
 SelfMIAgent = TypeVar("SelfMIAgent", bound="MIAgent")
 
 
-class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, BaseAlgorithm):
+class MIAgent(MIModelLearning, MIDreamLearning, MIChampion, MIPersistence, BaseAlgorithm):
     """
     Model Imitation for model-based RL (Wu, Fan, Ramadge, Su): a Gaussian transition model learned by matching the
     distribution of its multi-step rollouts to the real ones with a WGAN (hinge loss, gradient penalty; the model is the
@@ -186,6 +186,12 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         scored by the mean return of this many mean-action episodes of the collection, taken in rounds, not by one
         (on Walker2d-v5 one episode did not tell the policies apart: a stand scored 912.4, then 89.5). Every episode
         more is real steps that do not explore; a collection that ends first chooses by the episodes it has. 1: one each
+    :param real_champion_at: Not in the paper: with ``real_candidates`` and ``real_revert_last``, the policy at the first
+        generation that trains from this many real steps on is set aside as the champion and a new policy learns from
+        there, judged against its own predecessors only; each ``learn`` call's last collection scores the champion
+        beside the new line's candidates, and ``learn`` returns with the best (the next call goes on with the new line;
+        see :mod:`sb3_mi.champion`, ``real/champion_return``). With ``gamma=0.999, gamma_schedule={20_000: 0.99}``
+        Hopper-v5's stand is kept while a hopper learns. None: off
     :param max_rollbacks: An update of the transition, critic and value net (or of the policy in the dream) that
         produces non-finite values is rolled back to the last finite state and its batch dropped (counted in
         ``mi/rollbacks`` and ``dream/policy_rollbacks``); only this many rollbacks in a row stop training, with an error
@@ -285,6 +291,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         real_candidates_average: bool = False,
         real_candidate_spacing: str = "even",
         real_candidate_episodes: int = 1,
+        real_champion_at: int | None = None,
         max_rollbacks: int = 10,
         buffer_size: int = 1_000_000,
         stats_window_size: int = 100,
@@ -349,6 +356,7 @@ class MIAgent(MIModelLearning, MIDreamLearning, MICandidates, MIPersistence, Bas
         )  # fmt: skip
         self.real_score_episodes = real_score_episodes
         self._init_real_candidates(real_candidates, real_candidates_average, real_candidate_spacing, real_candidate_episodes)
+        self._init_real_champion(real_champion_at)
         self.generation = 0
         self.policy_queue: deque[dict[str, th.Tensor]] = deque(maxlen=n_queue)
         validate_settings(self)

@@ -27,7 +27,10 @@ class ModelImitationCallback(BaseCallback):
             pi_theta back to the last policy not reverted     (not in the paper: MIAgent's real_revert_tolerance)
               where D_i's whole episodes score it lower
             return if D_i is the budget's last collection     (not in the paper: MIAgent's real_revert_last; the
-                                                               next learn call goes on from the line below)
+                                                               next learn call goes on from the line below; with
+                                                               real_champion_at, D_i scored the champion too)
+            set pi_theta aside as the champion, a new pi_theta (not in the paper: MIAgent's real_champion_at; once)
+              where real_champion_at real steps are reached
             the dream's discount from gamma_schedule          (not in the paper: MIAgent's gamma_schedule)
             fit the model's mean by the L2 term, n_l2_steps   (not in the paper: MIAgent's n_l2_steps)
             for N epochs:                                     (line 6)
@@ -77,9 +80,11 @@ class ModelImitationCallback(BaseCallback):
                     return
                 if agent.real_check_pending:  # real_revert_last: the last learn call ended on this collection's check
                     agent.real_check_pending = False
+                    agent.restore_line()  # real_champion_at: the new line goes on where that check returned the champion
                 elif not self._collect(agent):
                     return
                 self.collected = True
+                agent.crown_champion()  # real_champion_at (not in the paper): the policy set aside, a new one from here
                 agent.apply_gamma_schedule()  # gamma_schedule (not in the paper): the dream's discount from here on
                 agent.sync_policy_normalization()  # normalize_policy_obs: the pushed copy keeps the statistics it used
                 agent.fit_transition()

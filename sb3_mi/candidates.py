@@ -157,8 +157,12 @@ class MICandidates(BaseAlgorithm):
             self.real_candidate_states.append(policy_state(self.policy))
             self.real_candidates_kept = due
 
-    def candidate_scoring(self, n_envs: int) -> CandidateScoring | None:
-        """:return: The scoring of the candidates kept for this collection (None: off, or nothing to choose from)"""
+    def candidate_scoring(self, n_envs: int, final: bool = False) -> CandidateScoring | None:
+        """
+        :param n_envs: Number of real envs
+        :param final: The collection is the ``learn`` call's last (:class:`sb3_mi.champion.MIChampion` reads it)
+        :return: The scoring of the candidates kept for this collection (None: off, or nothing to choose from)
+        """
         if not self.real_candidates or len(self.real_candidate_states) < 2:
             return None
         modules = []

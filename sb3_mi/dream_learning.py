@@ -213,24 +213,33 @@ class MIDreamLearning(BaseAlgorithm):
         due = self.generation > 1 and (self.generation - 1) % every == 0
         self.logger.record("dream/policy_reset", int(due))
         if due:
-            fresh = type(self.policy)(**self.policy._get_constructor_parameters()).to(self.device)
-            self._load_policy(fresh.state_dict())
-            self.trpo.clip_std()
+            self._new_policy()
         return due
+
+    def _new_policy(self) -> None:
+        """A new initialisation of the policy and its value net, in place; optimiser state cleared, its std in the box."""
+        fresh = type(self.policy)(**self.policy._get_constructor_parameters()).to(self.device)
+        self._load_policy(fresh.state_dict())
+        self.trpo.clip_std()
 
     def _init_real_revert(
         self, tolerance: float | None, shrink: float, noise: float, last: bool, after_gain: bool, pin: bool
     ) -> None:
         """The settings of ``real_revert_tolerance`` and its options (MIAgent's parameters), and their state."""
         self.real_revert_tolerance, self.real_revert_shrink, self.real_revert_noise = tolerance, shrink, noise
-        self.real_revert_pin, self.real_reference_generation = pin, None  # the index of the reference's real data
+        self.real_revert_pin = pin  # real_reference_generation: the index of the reference's real data
         self.real_revert_last, self.real_check_pending = last, False  # True: learn ended on an untrained collection
         self.real_revert_after_gain = after_gain
-        self.real_first_return, self.real_gained = None, False  # real_revert_after_gain: the first score, beaten yet
         self.real_returns = np.empty(0)  # the whole episodes' returns of the last real collection
+        self.n_real_reverts = 0
+        self._forget_real_reference()
+
+    def _forget_real_reference(self) -> None:
+        """No reference policy (``real_revert_tolerance``'s next score sets one), no first score, the full ``n_policy``."""
         self.real_reference = None  # the reference policy (its parameters), its score and standard error
-        self.real_reference_return = None
-        self.real_reference_se, self.n_real_reverts, self.real_n_policy = 0.0, 0, None  # real_n_policy None: n_policy
+        self.real_reference_return, self.real_reference_se, self.real_reference_generation = None, 0.0, None
+        self.real_first_return, self.real_gained = None, False  # real_revert_after_gain: the first score, beaten yet
+        self.real_n_policy = None  # None: n_policy
 
     def revert_on_real_drop(self) -> bool:
         """

@@ -56,6 +56,7 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     the others are. With ``real_candidates`` (not in the paper), the episodes that begin while a candidate is unscored
     act by the candidates' mean actions, one each, and the policy becomes the best of them once all are scored
     (:class:`sb3_mi.candidates.CandidateScoring`); the steps of the others are no real segments of the model imitation.
+    With ``real_champion_at``, the ``learn`` call's last collection scores the champion too (:mod:`sb3_mi.champion`).
     Like SB3's ``collect_rollouts``, it calls the user's callbacks after every real vector step and counts
     ``num_timesteps``.
 
@@ -72,7 +73,8 @@ def collect_real(agent: "MIAgent", callback: BaseCallback, n_steps: int) -> bool
     owed = np.full(n_envs, agent.real_score_episodes)  # real_score_episodes: the mean-action episodes each env still owes
     acting = np.array(agent._last_episode_starts, dtype=bool) & (owed > 0)  # envs whose episode acts by the mean action
     scored, acted_by = [], []  # acted_by: the candidate each env's step acted by (real_candidates)
-    scoring = agent.candidate_scoring(n_envs)  # real_candidates: the policies this collection chooses among
+    final = agent.num_timesteps + n_iters * n_envs >= agent._total_timesteps  # the learn call's last collection
+    scoring = agent.candidate_scoring(n_envs, final)  # real_candidates: the policies this collection chooses among
     agent.policy.set_training_mode(False)
     callback.on_rollout_start()
     continue_training = True

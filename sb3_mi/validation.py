@@ -105,6 +105,13 @@ def validate_revert_settings(agent: Any) -> None:
                     f"{name} also decides the policy or its episodes there: set one of them ({name}={off!r} or "
                     "real_candidates=0; real_candidate_episodes scores each candidate by several episodes)"
                 )
+    at = agent.real_champion_at
+    if at is not None and not (isinstance(at, int) and at >= 0 and agent.real_candidates and agent.real_revert_last):
+        raise ValueError(
+            f"real_champion_at (real steps, an integer >= 0) sets a champion aside that the last real collection of each "
+            f"learn call scores beside the candidates: it needs real_candidates >= 1 and real_revert_last=True (got "
+            f"real_champion_at={at!r}, real_candidates={agent.real_candidates!r}, real_revert_last={agent.real_revert_last!r})"
+        )
     if tolerance is not None and agent.policy_reset_every > 0:
         raise ValueError(
             "real_revert_tolerance and policy_reset_every both replace the policy once a generation's data are "
