@@ -1,5 +1,6 @@
 import pytest
 import torch as th
+from stable_baselines3.common.logger import KVWriter
 
 th.set_num_threads(1)
 
@@ -25,3 +26,18 @@ TINY = dict(
 @pytest.fixture
 def tiny() -> dict:
     return {**TINY, "policy_kwargs": dict(net_arch=[16])}
+
+
+class Recorder(KVWriter):
+    """Keeps every dump of the logger (``Logger(None, [recorder])``)."""
+
+    def __init__(self) -> None:
+        self.dumps: list[dict] = []
+
+    def write(self, key_values: dict, key_excluded: dict, step: int = 0) -> None:
+        self.dumps.append(dict(key_values))
+
+
+@pytest.fixture
+def recorder() -> Recorder:
+    return Recorder()

@@ -6,22 +6,12 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.logger import Logger
 
 from sb3_mi import MIAgent
 from sb3_mi.candidates import CandidateScoring, candidate_marks
 from sb3_mi.data import RealTransitions
 from sb3_mi.real import collect_real
-
-
-class Recorder(KVWriter):
-    """Keeps every dump of the logger."""
-
-    def __init__(self) -> None:
-        self.dumps: list[dict] = []
-
-    def write(self, key_values: dict, key_excluded: dict, step: int = 0) -> None:
-        self.dumps.append(dict(key_values))
 
 
 def test_candidate_marks_are_evenly_spaced_and_end_on_the_training():
@@ -202,7 +192,7 @@ def test_with_gsde_the_chosen_policy_explores_by_matrices_of_its_own_std(tiny):
 
 
 @pytest.mark.parametrize("average", [False, True])
-def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(tiny, tmp_path, average):
+def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(tiny, tmp_path, average, recorder):
     """Pendulum-v1 (200-step episodes), 600 real steps a generation, two copies kept a training: every collection after
     the first scores three candidates and queues the chosen one; with real_revert_last learn returns on the last choice,
     and a save keeps the candidates (and, with real_candidates_average, the start's re-scores; the spacing; with
@@ -212,7 +202,6 @@ def test_real_candidates_in_learn_choose_each_generation_and_return_the_choice(t
         "MlpPolicy", "Pendulum-v1", seed=0, real_candidates=2, real_revert_last=True, real_candidates_average=average,
         real_candidate_spacing=spacing, real_candidate_episodes=episodes, **{**tiny, "n_real_steps": 600 * episodes},
     )  # fmt: skip
-    recorder = Recorder()
     agent.set_logger(Logger(None, [recorder]))
     for budget in (600 * episodes, 1200 * episodes, 1800 * episodes):
         agent.learn(budget - agent.num_timesteps, reset_num_timesteps=False)
