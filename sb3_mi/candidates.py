@@ -66,6 +66,12 @@ class CandidateScoring:
         self.current = len(modules) - 1  # the candidate the agent's policy is: the newest until the choice
         self.chosen: int | None = None
 
+    def put_first(self, j: int) -> None:
+        """Score candidate ``j`` first in each round (before any episode has begun): a collection cut short has it."""
+        rounds = len(self.pending) // len(self.modules)
+        order = [j, *(k for k in range(len(self.modules)) if k != j)]
+        self.pending = deque(k for _ in range(rounds) for k in order)
+
     def act(self, obs: th.Tensor, actions: th.Tensor, episode_starts: np.ndarray) -> np.ndarray:
         """
         Put the mean actions of the scoring candidates into ``actions`` (in place).

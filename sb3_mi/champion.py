@@ -9,7 +9,8 @@ the first generation that begins at ``real_champion_at`` real steps or later, th
 copy kept aside, which neither trains nor acts, and a new policy (a new initialisation, as ``policy_reset_every`` makes)
 learns from there in the same model and data, judged only against its own predecessors (its candidates, and
 ``real_revert_tolerance``'s reference, forgotten at the crowning). Each ``learn`` call's last real collection
-(``real_revert_last``) scores the champion by mean-action episodes beside the new line's candidates: if it scores best,
+(``real_revert_last``) scores the champion by mean-action episodes beside the new line's candidates, the champion
+first (a last collection of 2,000 real steps need not have room for every candidate's episode): if it scores best,
 ``learn`` returns with the champion in ``policy``, the new line's best candidate kept aside, and the next ``learn``
 call goes on with that line (:meth:`MIChampion.restore_line`). A discount switch at the same step
 (``gamma_schedule``) makes the two lines learn different things.
@@ -71,8 +72,9 @@ class MIChampion(MICandidates):
     def candidate_scoring(self, n_envs: int, final: bool = False) -> CandidateScoring | None:
         """
         :param n_envs: Number of real envs
-        :param final: The collection is the ``learn`` call's last: the champion, if crowned, is scored too (a
-            candidate placed before the newest, which the envs not scoring act by)
+        :param final: The collection is the ``learn`` call's last: the champion, if crowned, is scored too, first (a
+            short last collection may not score every candidate; it is placed before the newest, which the envs not
+            scoring act by)
         :return: The scoring of the candidates kept for this collection (None: off, or nothing to choose from)
         """
         self.real_champion_index = None
@@ -80,7 +82,10 @@ class MIChampion(MICandidates):
             states = self.real_candidate_states
             self.real_champion_index = len(states) - 1
             self.real_candidate_states = [*states[:-1], self.real_champion, states[-1]]
-        return super().candidate_scoring(n_envs, final)
+        scoring = super().candidate_scoring(n_envs, final)
+        if scoring is not None and self.real_champion_index is not None:
+            scoring.put_first(self.real_champion_index)
+        return scoring
 
     def adopt_candidate(self, scoring: CandidateScoring) -> None:
         """Load the chosen candidate into the policy; if it is the champion, the new line's best candidate is kept aside."""

@@ -5,6 +5,7 @@ import torch as th
 from stable_baselines3.common.logger import Logger
 
 from sb3_mi import MIAgent
+from sb3_mi.candidates import CandidateScoring
 from sb3_mi.policies import policy_state
 
 
@@ -30,6 +31,10 @@ def test_the_champion_is_scored_beside_the_candidates_of_a_learn_calls_last_coll
     scoring = agent.candidate_scoring(n_envs=1, final=True)
     assert scoring is not None and len(scoring.modules) == 4 and agent.real_champion_index == 2
     assert scoring.current == 3  # the envs not scoring act by the policy, the line's newest
+    assert list(scoring.pending) == [2, 0, 1, 3]  # the champion scored first: a collection cut short has its score
+    rounds = CandidateScoring([None] * 3, n_envs=1, episodes=2)  # type: ignore[list-item]
+    rounds.put_first(1)
+    assert list(rounds.pending) == [1, 0, 2, 1, 0, 2]  # first in every round of real_candidate_episodes
     assert same(scoring.modules[2].state_dict(), states[3]) and same(scoring.modules[3].state_dict(), states[2])
     scoring.episode_returns = {0: [-900.0], 1: [-300.0], 2: [-100.0], 3: [-300.0]}
     assert scoring.choose() == 2
