@@ -274,6 +274,12 @@ LEVERS: dict[str, str] = {
     # Run from sde_4000_cand2_g999_last's 20k checkpoints (--fork sde_4000_cand2_g999_last@20000)
     "sde_4000_cand2_g999champ20k_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
     "gamma=0.999 gamma_schedule={20000:0.99} real_champion_at=20000 real_revert_last=True",
+    # ... with each candidate (and the champion) scored by three mean-action episodes, not one: on seed 3 the line's
+    # policy scored 2,946.6 and 3,034.7 at 78k and 82k and 840.3 at 86k, and was dropped; at 100k the line's best scored
+    # 960.4 against the champion's 995.6 and evaluates at 1,287.0 (falls at 305-463 steps; the twenty-ninth part). Run
+    # from that lever's 20k checkpoints (--fork sde_4000_cand2_g999champ20k_last@20000: the champion not yet crowned)
+    "sde_4000_cand2_g999champ20k_ep3_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
+    "real_candidate_episodes=3 gamma=0.999 gamma_schedule={20000:0.99} real_champion_at=20000 real_revert_last=True",
     # Each candidate scored by the mean of three mean-action episodes (real_candidate_episodes), not one: on Walker2d-v5
     # one episode did not tell the policies apart (a stand scored 912.4, then 89.5; seed 0's last choice 428.3 scored,
     # 179.6 evaluated; the start's re-score moved by 119-245 on average: the twenty-third part)
