@@ -1,14 +1,16 @@
 """
-The policy that ``MIAgent(real_revert_tolerance=...)`` keeps as its reference (the last one whose real collection was
-not scored lower) against the agent's own policy at the end of a run (trained in the dream from that reference), both
-deterministic, on the evaluation episodes of benchmarks/sample_efficiency.py (seed + 10,000)::
+The policies a run keeps aside against the agent's own policy at the end of a run, all deterministic, on the evaluation
+episodes of benchmarks/sample_efficiency.py (seed + 10,000): the reference of ``MIAgent(real_revert_tolerance=...)``
+(the last policy whose real collection was not scored lower; the agent's policy is trained in the dream from it), and
+with ``real_champion_at`` the champion and the new line's policy kept aside while ``learn`` returned the champion::
 
     python benchmarks/reference_policy.py --env HalfCheetah-v5 --seed 0 --out reference_policy.jsonl \\
         --checkpoint benchmarks/results/screen/HalfCheetah-v5/ckpt/real_4000_revert/HalfCheetah-v5_mi_0
 
 Does the loop end on a policy the real env would keep? The reference's score (``real/reference_return``) is the return
-of its collection's exploring episodes (with ``real_score_episodes``, of its mean-action ones); this measures it as the
-benchmarks measure every policy.
+of its collection's exploring episodes (with ``real_score_episodes``, of its mean-action ones), a candidate's and the
+champion's (``real/champion_return``) one mean-action episode, or ``real_candidate_episodes`` of them; this measures
+each as the benchmarks measure every policy.
 """
 
 import argparse
@@ -32,28 +34,43 @@ def checkpoint_arguments(doc: str | None, argv: list[str] | None = None) -> argp
     return parser.parse_args(argv)
 
 
+def kept_policies(agent: MIAgent) -> dict[str, dict[str, th.Tensor]]:
+    """:return: The policies ``agent`` keeps aside, by name: ``reference``, ``champion``, ``line`` (those it holds)"""
+    kept = {"reference": agent.real_reference, "champion": agent.real_champion, "line": agent.real_line}
+    return {name: state for name, state in kept.items() if state is not None}
+
+
 def main(argv: list[str] | None = None) -> None:
     args = checkpoint_arguments(__doc__, argv)
     th.set_num_threads(1)
     agent = MIAgent.load(f"{args.checkpoint}.zip", device="cpu")
-    if agent.real_reference is None:
-        raise SystemExit(f"{args.checkpoint}.zip holds no reference policy: it was not trained with real_revert_tolerance")
+    kept = kept_policies(agent)
+    if not kept:
+        raise SystemExit(
+            f"{args.checkpoint}.zip keeps no policy aside: it was trained with neither real_revert_tolerance (a reference) "
+            "nor real_champion_at (a champion, crowned once that many real steps are collected)"
+        )
     eval_env = load_hyperparams(args.env, "mi").make_env(args.seed, eval_env=True)
     final = evaluate(agent, eval_env, args.n_eval_episodes, args.seed + 10_000)
-    agent.policy.load_state_dict(agent.real_reference)
-    reference = evaluate(agent, eval_env, args.n_eval_episodes, args.seed + 10_000)
-    eval_env.close()
     row = dict(
         env=args.env, seed=args.seed, checkpoint=str(args.checkpoint), real_steps=int(agent.num_timesteps),
-        final_mean=final[0], final_std=final[1], reference_mean=reference[0], reference_std=reference[1],
-        reference_score=agent.real_reference_return, reverts=agent.n_real_reverts, n_eval_episodes=args.n_eval_episodes,
+        final_mean=final[0], final_std=final[1], n_eval_episodes=args.n_eval_episodes,
     )  # fmt: skip
-    how = "by its mean action" if agent.real_score_episodes > 0 else "exploring"
-    print(
-        f"{args.env} seed {args.seed} at {row['real_steps']} real steps: the agent's policy {final[0]:.1f} +- {final[1]:.1f}, "
-        f"its reference {reference[0]:.1f} +- {reference[1]:.1f} (scored {agent.real_reference_return:.1f} {how}; "
-        f"{agent.n_real_reverts} reverts)"
-    )
+    said = [f"the agent's policy {final[0]:.1f} +- {final[1]:.1f}"]
+    for name, state in kept.items():
+        agent.policy.load_state_dict(state)
+        mean, std = evaluate(agent, eval_env, args.n_eval_episodes, args.seed + 10_000)
+        row.update({f"{name}_mean": mean, f"{name}_std": std})
+        said.append(f"its {name} {mean:.1f} +- {std:.1f}")
+        if name == "reference":
+            row.update(reference_score=agent.real_reference_return, reverts=agent.n_real_reverts)
+            how = "by its mean action" if agent.real_score_episodes > 0 else "exploring"
+            said[-1] += f" (scored {agent.real_reference_return:.1f} {how}; {agent.n_real_reverts} reverts)"
+        elif name == "champion":
+            row.update(champion_chosen=agent.n_champion_chosen)
+            said[-1] += f" (chosen by {agent.n_champion_chosen} checks)"
+    eval_env.close()
+    print(f"{args.env} seed {args.seed} at {row['real_steps']} real steps: {', '.join(said)}")
     if args.out is not None:
         append_row(args.out, row)
 

@@ -367,7 +367,7 @@ def test_generation_returns_of_a_checkpoint(tmp_path):
     assert -16.3 * 200 <= row["returns"][0][0] <= 0 and png.stat().st_size > 10_000
 
 
-def test_reference_policy_evaluates_the_kept_policy_beside_the_final_one(tmp_path):
+def test_reference_policy_evaluates_the_kept_policies_beside_the_final_one(tmp_path):
     tiny_checkpoint(tmp_path, real_revert_tolerance=0.1)  # one generation: its collecting policy is the reference
     out = tmp_path / "reference.jsonl"
     args = ["--checkpoint", str(tmp_path / "ckpt"), "--env", "InvertedPendulum-v5", "--n-eval-episodes", "2"]
@@ -376,12 +376,19 @@ def test_reference_policy_evaluates_the_kept_policy_beside_the_final_one(tmp_pat
     assert row["real_steps"] == 200 and row["reverts"] == 0 and "its reference" in stdout
     assert 0 < row["final_mean"] <= 1000 and 0 < row["reference_mean"] <= 1000 and row["reference_score"] > 0
     from sb3_mi import MIAgent
+    from sb3_mi.policies import policy_state
 
     agent = MIAgent.load(tmp_path / "ckpt.zip")
-    agent.real_reference = None  # as without the option
+    agent.real_reference, agent.real_champion = None, policy_state(agent.policy)  # real_champion_at's, the policy itself
+    agent.save(tmp_path / "ckpt.zip")
+    stdout = run("reference_policy.py", *args, "--out", str(out), cwd=tmp_path)
+    row = json.loads(out.read_text().splitlines()[-1])
+    assert "its champion" in stdout and "reference_mean" not in row and "line_mean" not in row
+    assert row["champion_mean"] == row["final_mean"] and row["champion_chosen"] == 0
+    agent.real_champion = None  # as without either option
     agent.save(tmp_path / "ckpt.zip")
     result = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "reference_policy.py"), *args], capture_output=True)
-    assert result.returncode != 0 and b"real_revert_tolerance" in result.stderr
+    assert result.returncode != 0 and b"real_revert_tolerance" in result.stderr and b"real_champion_at" in result.stderr
 
 
 def test_flips_counts_the_steps_the_cheetah_spent_on_its_back(tmp_path):
