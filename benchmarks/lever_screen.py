@@ -276,7 +276,7 @@ LEVERS: dict[str, str] = {
     "gamma=0.999 gamma_schedule={20000:0.99} real_champion_at=20000 real_revert_last=True",
     # ... with each candidate (and the champion) scored by three mean-action episodes, not one: on seed 3 the line's
     # policy scored 2,946.6 and 3,034.7 at 78k and 82k and 840.3 at 86k, and was dropped; at 100k the line's best scored
-    # 960.4 against the champion's 995.6 and evaluates at 1,287.0 (falls at 305-463 steps; the twenty-ninth part). Run
+    # 960.4 against the champion's 995.6 and evaluates at 1,298.8 ± 425.2 (reference_policy.py; the twenty-ninth part). Run
     # from that lever's 20k checkpoints (--fork sde_4000_cand2_g999champ20k_last@20000: the champion not yet crowned)
     "sde_4000_cand2_g999champ20k_ep3_last": "n_real_steps=4000 use_sde=True sde_sample_freq=64 real_candidates=2 "
     "real_candidate_episodes=3 gamma=0.999 gamma_schedule={20000:0.99} real_champion_at=20000 real_revert_last=True",
