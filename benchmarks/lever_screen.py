@@ -163,6 +163,11 @@ LEVERS: dict[str, str] = {
     # (a score of ~0) and every dream-trained successor scoring below it and reverted to it, five generations in a row
     "real_4000_score_gain_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 real_revert_last=True "
     "real_revert_after_gain=True",
+    # HalfCheetah-v5's entry with gamma 0.999 in the dream (Hopper-v5's lever sde_4000_cand2_g999_last): the dream's
+    # 200-step episodes discounted by 0.99 weigh about their first 100 steps; by 0.999 nearly all of them, as the
+    # benchmarks' 1,000-step episodes count every step. Not measured on HalfCheetah-v5 before the forty-sixth session
+    "real_4000_score_g999_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 real_revert_last=True "
+    "gamma=0.999",
     # real_4000_score_gain_last with real_revert_shrink 0.5: its HalfCheetah-v5 seed 1 kept its 20k reference (1,003)
     # through ten reverts in a row, each generation's full dream training from it scoring -471 to 872; halving the TRPO
     # iterations after each revert (doubling them after a pass) makes the step from a reference the dream keeps
