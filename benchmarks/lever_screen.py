@@ -168,6 +168,11 @@ LEVERS: dict[str, str] = {
     # benchmarks' 1,000-step episodes count every step. Not measured on HalfCheetah-v5 before the forty-sixth session
     "real_4000_score_g999_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 real_revert_last=True "
     "gamma=0.999",
+    # ... until 20k real steps, then the entry's 0.99: 0.999 gave 593.6 at 20k against the entry's 301.3 on seeds 0-3
+    # (every seed higher) and 1,912.6 at 100k against 2,432.7 (the forty-sixth session). Run from that lever's 20k
+    # checkpoints (--fork real_4000_score_g999_last@20000): the same computation until then
+    "real_4000_score_g999to99from20k_last": "n_real_steps=4000 real_revert_tolerance=0.1 real_score_episodes=1 "
+    "real_revert_last=True gamma=0.999 gamma_schedule={20000:0.99}",
     # real_4000_score_gain_last with real_revert_shrink 0.5: its HalfCheetah-v5 seed 1 kept its 20k reference (1,003)
     # through ten reverts in a row, each generation's full dream training from it scoring -471 to 872; halving the TRPO
     # iterations after each revert (doubling them after a pass) makes the step from a reference the dream keeps
