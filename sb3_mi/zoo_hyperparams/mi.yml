@@ -161,6 +161,11 @@ Swimmer-v5:
 # 30k / 50k / 100k real steps, against the zoo's PPO 33 / 288 / 1,542 / 2,669 at 10k / 20k / 50k / 100k (8 seeds;
 # Welch p 0.42 at 20k, 0.54 at 50k, 0.13 under it at 100k) and TRPO -58 / 9 / 1,147 / 1,610 (p 0.052, 0.73, 0.68);
 # above the entry without them at 100k (p 0.02); 33-55 minutes a 100k run on one core. See docs/BENCHMARKS.md.
+# For a budget of 20k real steps or fewer, add gamma 0.999 (the dream's discount; 200-step dream episodes then count
+# nearly every step, as the 1,000-step evaluation does). Measured (code 40b390a and 04e6996, AMD EPYC, 8 seeds): 673 at
+# 20k against the zoo's PPO 288 (p 0.038) and TRPO 9 (p 0.004; this entry 435, p 0.25), but on 4 seeds 1,374 at 50k and
+# 1,913 at 100k against this entry's 1,540 and 2,433 on the same seeds, and switching to 0.99 at 20k
+# (gamma_schedule {20000: 0.99}) 1,176 at 100k: the entry is for its n_timesteps, 100k. docs/BENCHMARKS.md, thirty-first part.
 HalfCheetah-v5:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
