@@ -164,8 +164,9 @@ Swimmer-v5:
 # For a budget of 20k real steps or fewer, add gamma 0.999 (the dream's discount; 200-step dream episodes then count
 # nearly every step, as the 1,000-step evaluation does). Measured (code 40b390a and 04e6996, AMD EPYC, 8 seeds): 673 at
 # 20k against the zoo's PPO 288 (p 0.038) and TRPO 9 (p 0.004; this entry 435, p 0.25), but 1,319 at 50k on 6 seeds
-# (this entry 1,259 on the same seeds) and 1,913 at 100k on 4 (this entry 2,433 on the same seeds), and switching to 0.99 at 20k
-# (gamma_schedule {20000: 0.99}) 1,176 at 100k: the entry is for its n_timesteps, 100k. docs/BENCHMARKS.md, thirty-first part.
+# (this entry 1,259 on the same seeds) and 1,913 at 100k on 4 (this entry 2,433 on the same seeds), and switching to
+# 0.99 at 20k (gamma_schedule {20000: 0.99}) 1,176 at 100k: the entry is for its n_timesteps, 100k. docs/BENCHMARKS.md,
+# thirty-first part.
 HalfCheetah-v5:
   n_timesteps: !!float 1e5
   policy: 'MlpPolicy'
